@@ -1,0 +1,1 @@
+"""Acceptance: gate files and verdicts."""
