@@ -163,7 +163,7 @@ def read_recording(path: str | Path, with_truth: bool = False) -> Recording:
     wanted = arrow_schema().names + (truth_names if with_truth else [])
     try:
         table = parquet.read(columns=wanted)
-    except (OSError, pa.ArrowException) as exc:
+    except (OSError, ValueError, pa.ArrowException) as exc:
         raise RecordingError(f"{path}: damaged Parquet data ({exc})") from exc
     recording = _from_table(table, header, truth_names if with_truth else [])
     validate_arrays(recording, where=str(path))
@@ -175,7 +175,7 @@ def _open(path: Path) -> pq.ParquetFile:
         raise RecordingError(f"{path}: no such recording file")
     try:
         return pq.ParquetFile(path)
-    except (OSError, pa.ArrowException) as exc:
+    except (OSError, ValueError, pa.ArrowException) as exc:
         raise RecordingError(f"{path}: not a readable Parquet recording ({exc})") from exc
 
 
@@ -185,7 +185,7 @@ def _parse_header(metadata: dict[bytes, bytes] | None, path: Path) -> RecordingH
         raise RecordingError(f"{path}: no Cobot Fleet recording header (key {HEADER_KEY.decode()!r})")
     try:
         return RecordingHeader.model_validate(json.loads(raw))
-    except (json.JSONDecodeError, ValidationError) as exc:
+    except (ValueError, ValidationError) as exc:
         raise RecordingError(f"{path}: invalid recording header: {_first_error(exc)}") from exc
 
 
