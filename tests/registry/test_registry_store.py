@@ -1,0 +1,176 @@
+"""Blob stores: content addressing, atomic writes, dedup, tamper detection, backend selection."""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import os
+import stat
+from collections.abc import Callable
+from pathlib import Path
+
+import pyarrow.fs as pafs
+import pytest
+
+from registry.api import Registry
+from registry.config import ArrowBlobsConfig, RegistryConfig, S3BlobsConfig, load_config, open_blob_store
+from registry.errors import ConfigError, IntegrityError, StorageError
+from registry.store import ArrowFsBlobStore, BlobStore, LocalBlobStore
+
+
+def _local(tmp_path: Path) -> BlobStore:
+    return LocalBlobStore(tmp_path / "reg")
+
+
+def _arrow_memory(tmp_path: Path) -> BlobStore:
+    return ArrowFsBlobStore(pafs._MockFileSystem(), "bucket/registry")
+
+
+def _arrow_local(tmp_path: Path) -> BlobStore:
+    return ArrowFsBlobStore(pafs.LocalFileSystem(), str(tmp_path / "arrow"))
+
+
+BACKENDS = [_local, _arrow_memory, _arrow_local]
+
+
+@pytest.fixture(params=BACKENDS, ids=["local", "arrow-memory", "arrow-localfs"])
+def store(request: pytest.FixtureRequest, tmp_path: Path) -> BlobStore:
+    factory: Callable[[Path], BlobStore] = request.param
+    return factory(tmp_path)
+
+
+def test_put_addresses_by_sha256_and_reads_back(store: BlobStore) -> None:
+    data = b"onnx-bytes" * 1000
+    info = store.put_bytes(data)
+    assert info.sha256 == hashlib.sha256(data).hexdigest()
+    assert (info.size, info.deduplicated) == (len(data), False)
+    assert store.read_verified(info.sha256) == data
+    assert list(store.digests()) == [info.sha256]
+    store.check(info.sha256, len(data))
+
+
+def test_same_bytes_are_stored_once(store: BlobStore) -> None:
+    first = store.put_bytes(b"model")
+    second = store.put_bytes(b"model")
+    assert second == type(second)(first.sha256, first.size, deduplicated=True)
+    assert list(store.digests()) == [first.sha256]
+
+
+def test_a_failed_write_leaves_no_blob_and_no_temp(store: BlobStore) -> None:
+    class DyingDisk(io.BytesIO):
+        """A source that yields two chunks, then fails like a disk read error."""
+
+        calls = 0
+
+        def read(self, size: int | None = -1) -> bytes:
+            self.calls += 1
+            if self.calls > 2:
+                raise OSError(5, "Input/output error")
+            return b"abcd"
+
+    with pytest.raises(StorageError, match="Input/output error"):
+        store.put_stream(DyingDisk())
+    assert list(store.digests()) == []
+    assert store.remove_stale_temp(older_than_s=0) == 0
+
+
+def test_missing_blob_is_named(store: BlobStore) -> None:
+    digest = "0" * 64
+    with pytest.raises(IntegrityError, match=f"blob {digest} is missing"):
+        store.check(digest)
+    with pytest.raises(IntegrityError, match="is missing"):
+        store.open(digest)
+
+
+def test_malformed_digest_is_refused(store: BlobStore) -> None:
+    with pytest.raises(IntegrityError, match="not a sha256 digest"):
+        store.size("../../etc/passwd")
+
+
+def test_delete_and_stale_temp_cleanup(store: BlobStore) -> None:
+    info = store.put_bytes(b"x")
+    store.delete(info.sha256)
+    store.delete(info.sha256)
+    assert store.size(info.sha256) is None
+    temp = store._new_temp()
+    with store._open_temp(temp) as sink:
+        sink.write(b"half a model")
+    assert store.remove_stale_temp(older_than_s=3600) == 0
+    assert store.remove_stale_temp(older_than_s=0) == 1
+
+
+def test_local_blobs_are_read_only_files_under_their_digest(tmp_path: Path) -> None:
+    store = LocalBlobStore(tmp_path)
+    info = store.put_bytes(b"abc")
+    path = store.path_of(info.sha256)
+    assert path == tmp_path / "blobs" / "sha256" / info.sha256[:2] / info.sha256
+    assert stat.S_IMODE(path.stat().st_mode) == 0o444
+    assert list((tmp_path / "tmp").iterdir()) == []
+
+
+def test_local_tampered_blob_is_detected_and_healed_by_a_new_put(tmp_path: Path) -> None:
+    store = LocalBlobStore(tmp_path)
+    info = store.put_bytes(b"good model")
+    path = store.path_of(info.sha256)
+    os.chmod(path, 0o644)
+    path.write_bytes(b"evil model")
+    with pytest.raises(IntegrityError, match=f"blob {info.sha256}: content hashes to "):
+        store.check(info.sha256)
+    with pytest.raises(IntegrityError, match="altered or corrupted"):
+        store.read_verified(info.sha256)
+    assert store.put_bytes(b"good model").deduplicated is False
+    store.check(info.sha256, info.size)
+
+
+def test_default_config_is_a_local_store_in_the_registry_dir(tmp_path: Path) -> None:
+    store = open_blob_store(load_config(tmp_path), tmp_path)
+    assert isinstance(store, LocalBlobStore) and store.root == tmp_path
+
+
+def test_config_file_selects_a_pyarrow_uri_store(tmp_path: Path) -> None:
+    target = tmp_path / "nas"
+    toml = f'schema_version = 1\n[blobs]\ntype = "arrow"\nuri = "{target.as_uri()}"\n'
+    (tmp_path / "config.toml").write_text(toml)
+    config = load_config(tmp_path)
+    assert config.blobs == ArrowBlobsConfig(type="arrow", uri=target.as_uri())
+    reg = Registry(tmp_path)
+    try:
+        assert isinstance(reg.store, ArrowFsBlobStore)
+        info = reg.store.put_bytes(b"on the nas")
+        assert (target / "blobs" / "sha256" / info.sha256[:2] / info.sha256).read_bytes() == b"on the nas"
+    finally:
+        reg.close()
+
+
+def test_s3_config_builds_an_s3_filesystem_without_connecting(tmp_path: Path) -> None:
+    config = RegistryConfig(blobs=S3BlobsConfig(type="s3", bucket="cobot-models", prefix="registry",
+                                                endpoint_override="127.0.0.1:9", scheme="http",
+                                                region="eu-central-1"))
+    store = open_blob_store(config, tmp_path)
+    assert isinstance(store, ArrowFsBlobStore)
+    assert isinstance(store.fs, pafs.S3FileSystem)
+    assert store.key_of("a" * 64) == f"cobot-models/registry/blobs/sha256/aa/{'a' * 64}"
+
+
+@pytest.mark.parametrize("text, fragment", [
+    ("[blobs\n", "not valid TOML"),
+    ('[blobs]\ntype = "ftp"\n', "blobs: Input tag 'ftp'"),
+    ('[blobs]\ntype = "s3"\n', "blobs.s3.bucket: Field required"),
+    ('[blobs]\ntype = "local"\nroot = "/x"\ncolour = "red"\n', "colour: Extra inputs"),
+])
+def test_bad_config_is_refused_with_reason(tmp_path: Path, text: str, fragment: str) -> None:
+    (tmp_path / "config.toml").write_text(text)
+    with pytest.raises(ConfigError, match=fragment):
+        load_config(tmp_path)
+
+
+def test_registry_runs_on_the_in_memory_arrow_store(tmp_path: Path,
+                                                    onnx_bytes: Callable[[int], bytes]) -> None:
+    memory = ArrowFsBlobStore(pafs._MockFileSystem(), "bucket")
+    with Registry(tmp_path / "reg", blob_store=memory) as reg:
+        reg.keygen(actor="t")
+        manifest = reg.publish(onnx_bytes(1), name="mnn-ur5", kind="baseline", actor="t")
+        assert reg.read_artifact("mnn-ur5:1") == onnx_bytes(1)
+        assert reg.verify().ok
+        assert not (tmp_path / "reg" / "blobs").exists()
+        assert memory.size(manifest.artifact.sha256) == manifest.artifact.size
