@@ -15,6 +15,20 @@ app = typer.Typer(
 )
 
 # --- command groups (each module registers its own commands) ---------------------------------
+from registry.cli import registry_app  # noqa: E402
+
+app.add_typer(registry_app, name="registry")
+from fleet.commands.data import import_cmd, inspect_cmd  # noqa: E402
+
+app.command("import")(import_cmd)
+app.command("inspect")(inspect_cmd)
+from fleet.commands.sim import sim_app  # noqa: E402
+
+app.add_typer(sim_app, name="sim")
+
+from fleet.commands.train import train_cmd  # noqa: E402
+
+app.command("train")(train_cmd)
 
 if __name__ == "__main__":  # pragma: no cover
     app()
