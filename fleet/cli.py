@@ -15,20 +15,20 @@ app = typer.Typer(
 )
 
 # --- command groups (each module registers its own commands) ---------------------------------
+from fleet.commands.data import import_cmd, inspect_cmd  # noqa: E402
+from fleet.commands.evaluate import evaluate_cmd  # noqa: E402
+from fleet.commands.experiment import experiment_app  # noqa: E402
+from fleet.commands.sim import sim_app  # noqa: E402
+from fleet.commands.train import train_cmd  # noqa: E402
 from registry.cli import registry_app  # noqa: E402
 
-app.add_typer(registry_app, name="registry")
-from fleet.commands.data import import_cmd, inspect_cmd  # noqa: E402
-
+app.add_typer(sim_app, name="sim")
 app.command("import")(import_cmd)
 app.command("inspect")(inspect_cmd)
-from fleet.commands.sim import sim_app  # noqa: E402
-
-app.add_typer(sim_app, name="sim")
-
-from fleet.commands.train import train_cmd  # noqa: E402
-
 app.command("train")(train_cmd)
+app.command("evaluate")(evaluate_cmd)
+app.add_typer(experiment_app, name="experiment")
+app.add_typer(registry_app, name="registry")
 
 if __name__ == "__main__":  # pragma: no cover
     app()

@@ -1,5 +1,6 @@
 """Model artifact: single-file ONNX export with scaling inside the graph, parity checks, loader."""
 
+from pipelines.export.detector_export import export_detector, score_recording_onnx, scaling_affine
 from pipelines.export.onnx_artifact import (
     INPUT_NAME,
     OUTPUT_NAME,
@@ -21,7 +22,10 @@ __all__ = [
     "OnnxDetector",
     "ScoringGraph",
     "check_parity",
+    "export_detector",
     "export_onnx",
     "load_onnx_detector",
+    "scaling_affine",
+    "score_recording_onnx",
     "session_options",
 ]

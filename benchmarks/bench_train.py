@@ -1,0 +1,95 @@
+"""MNN training throughput: the batched MNN (one bmm per layer) vs six nn.Sequential in a loop.
+
+Both train on the same in-memory Ver4 windows in this process (random batches by index_select, forward,
+cross-entropy, backward, fused Adam step) and are reported in samples/s with their ratio, for several
+batch sizes and torch thread counts; then the batched MNN through the Lightning loop of
+pipelines.train (its per-step overhead). Budget (DESIGN §6): ≥ 1 M samples/s on 2 cores for the
+batched MNN. For scale (issue 3): the authors' TensorFlow MNN ≈ 47 k/s on this kind of machine, a
+naive PyTorch one ≈ 210 k/s. Wall-clock times on a shared machine: the load average is printed.
+
+    .venv/bin/python benchmarks/bench_train.py [--windows 400000] [--threads 1 2] [--batch 1000 4096 8192]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import lightning.pytorch as pl
+import torch
+import torch.nn.functional as F
+
+from pipelines.models.nn import NaiveMNN, build_network
+from pipelines.train import ClassifierModule, TensorBatches, WindowSet, resolve_config, training_context
+
+BUDGET = 1_000_000.0
+PAPER_TF, PAPER_NAIVE = 47_000.0, 210_000.0
+
+
+def dataset(windows: int, seed: int = 0) -> WindowSet:
+    """Random Ver4-shaped windows in [−1, 1] with 5 % collision labels."""
+    gen = torch.Generator().manual_seed(seed)
+    x = torch.rand(windows, 6, 20, generator=gen) * 2 - 1
+    y = (torch.rand(windows, generator=gen) < 0.05).long()
+    return WindowSet(x, y)
+
+
+def train_rate(network: torch.nn.Module, data: WindowSet, batch: int, epochs: int = 3) -> float:
+    """Return the best epoch's samples/s of a plain Adam training loop over `data`."""
+    optimizer = torch.optim.Adam(network.parameters(), lr=1e-3, fused=True)
+    best = 0.0
+    for epoch in range(epochs):
+        batches = TensorBatches(data, batch, shuffle=True, seed=epoch)
+        t0 = time.perf_counter()
+        seen = 0
+        for x, y in batches:
+            loss = F.cross_entropy(network(x), y)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            seen += len(y)
+        best = max(best, seen / (time.perf_counter() - t0))
+    return best
+
+
+def lightning_rate(data: WindowSet, batch: int, threads: int, epochs: int = 3) -> float:
+    """Return samples/s of the batched MNN trained through ClassifierModule and a quiet Trainer."""
+    config = resolve_config(batch_size=batch, max_epochs=epochs, num_threads=threads)
+    steps = len(data) // batch
+    module = ClassifierModule(build_network("mnn", 4), config, steps)
+    with training_context(config):
+        trainer = pl.Trainer(accelerator="cpu", max_epochs=epochs, logger=False, enable_checkpointing=False,
+                             enable_progress_bar=False, enable_model_summary=False, limit_val_batches=0)
+        t0 = time.perf_counter()
+        trainer.fit(module, train_dataloaders=TensorBatches(data, batch, shuffle=True))
+        return epochs * steps * batch / (time.perf_counter() - t0)
+
+
+def main() -> None:
+    """Print batched vs naive MNN training throughput and the Lightning loop's."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--windows", type=int, default=400_000)
+    parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--batch", type=int, nargs="+", default=[1000, 4096, 8192])
+    args = parser.parse_args()
+    data = dataset(args.windows)
+    print(f"MNN training, Ver4 (5 855 parameters), {args.windows} windows, float32, "
+          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
+    print(f"{'threads':>7} {'batch':>6} {'batched /s':>12} {'naive /s':>10} {'ratio':>6} {'vs TF 47k':>9}")
+    for threads in args.threads:
+        torch.set_num_threads(threads)
+        for batch in args.batch:
+            fast = train_rate(build_network("mnn", 4), data, batch)
+            naive = train_rate(NaiveMNN(4), data, batch)
+            print(f"{threads:>7} {batch:>6} {fast:>12,.0f} {naive:>10,.0f} {fast / naive:>5.1f}x "
+                  f"{fast / PAPER_TF:>8.1f}x")
+    for threads in args.threads:
+        rate = lightning_rate(data, 4096, threads)
+        print(f"Lightning loop (pipelines.train), batch 4096, {threads} thread(s): {rate:,.0f} samples/s")
+    print(f"budget: >= {BUDGET:,.0f} samples/s on 2 cores for the batched MNN; "
+          f"issue reference: naive PyTorch ~{PAPER_NAIVE:,.0f}/s, authors' TensorFlow ~{PAPER_TF:,.0f}/s")
+
+
+if __name__ == "__main__":
+    main()

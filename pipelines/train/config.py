@@ -1,0 +1,55 @@
+"""Training hyper-parameters of the learned detectors, as one typed, fully resolved config.
+
+Two presets: 'fast' (the default: batch 4096, Adam lr 1e-3 with a per-step cosine decay to 1 % over
+40 epochs) and 'paper' (reference/003 §II-E: batch 1000, Adam lr 1e-5 constant, 500 epochs). Any
+field can be overridden; the resolved config is written beside every trained model.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+PRESETS: dict[str, dict[str, Any]] = {
+    "fast": {"batch_size": 4096, "lr": 1e-3, "max_epochs": 40, "schedule": "cosine"},
+    "paper": {"batch_size": 1000, "lr": 1e-5, "max_epochs": 500, "schedule": "constant"},
+}
+
+
+class TrainConfigError(ValueError):
+    """Training options that are unknown or out of range."""
+
+
+class TrainConfig(BaseModel):
+    """How a classifier is trained (Adam on cross-entropy over the 2 logits = BCE on p(collision))."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    preset: Literal["fast", "paper"] = "fast"
+    batch_size: int = Field(default=4096, ge=2)
+    lr: float = Field(default=1e-3, gt=0)
+    max_epochs: int = Field(default=40, ge=1)
+    schedule: Literal["cosine", "constant"] = "cosine"
+    min_lr_ratio: float = Field(default=0.01, ge=0, le=1, description="cosine floor as a fraction of lr")
+    betas: tuple[float, float] = (0.9, 0.999)
+    adam_eps: float = Field(default=1e-8, gt=0)
+    weight_decay: float = Field(default=0.0, ge=0)
+    val_fraction: float = Field(default=0.15, ge=0, lt=1, description="last share of each recording, by time")
+    val_batch_size: int = Field(default=65536, ge=1)
+    seed: int = 0
+    num_threads: int | None = Field(default=None, ge=1, description="torch threads; None keeps the current")
+    deterministic: bool = True
+
+
+def resolve_config(preset: str = "fast", **overrides: Any) -> TrainConfig:
+    """Return the TrainConfig of `preset` with `overrides` applied; None-valued overrides are ignored."""
+    if preset not in PRESETS:
+        raise TrainConfigError(f"unknown training preset {preset!r}; known: {sorted(PRESETS)}")
+    values = {**PRESETS[preset], **{k: v for k, v in overrides.items() if v is not None}, "preset": preset}
+    try:
+        return TrainConfig(**values)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        where = ".".join(map(str, err["loc"])) or "config"
+        raise TrainConfigError(f"invalid training option {where}: {err['msg']}") from None
