@@ -18,6 +18,7 @@ app = typer.Typer(
 from fleet.commands.data import import_cmd, inspect_cmd  # noqa: E402
 from fleet.commands.evaluate import evaluate_cmd  # noqa: E402
 from fleet.commands.experiment import experiment_app  # noqa: E402
+from fleet.commands.finetune import finetune_cmd  # noqa: E402
 from fleet.commands.sim import sim_app  # noqa: E402
 from fleet.commands.train import train_cmd  # noqa: E402
 from registry.cli import registry_app  # noqa: E402
@@ -27,6 +28,7 @@ app.command("import")(import_cmd)
 app.command("inspect")(inspect_cmd)
 app.command("train")(train_cmd)
 app.command("evaluate")(evaluate_cmd)
+app.command("finetune")(finetune_cmd)
 app.add_typer(experiment_app, name="experiment")
 app.add_typer(registry_app, name="registry")
 

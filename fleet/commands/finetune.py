@@ -1,0 +1,88 @@
+"""`fleet finetune`: turn a baseline and one unit's EOL upload into a gated ONNX model for that unit.
+
+Exit codes: 0 accepted (model.onnx written), 1 rejected by the gates (verdict written, no model),
+2 error (bad input; nothing published).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from pipelines.acceptance.gates import GateFileError
+from pipelines.data.recording import RecordingError
+from pipelines.models import DetectorError
+from pipelines.train.job import FinetuneJobError, FinetuneJobSpec, FinetuneResult, manifest_extra, run_finetune_job
+from pipelines.train.mixture import MixtureError
+
+
+def _ratio(text: str) -> float | str:
+    if text == "auto":
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        raise typer.BadParameter(f"collision ratio must be 'auto' or a number like 0.025, got {text!r}") from None
+    if not 0 <= value <= 1:
+        raise typer.BadParameter(f"collision ratio must lie in [0, 1], got {value}")
+    return value
+
+
+def finetune_cmd(
+    baseline: Path = typer.Option(..., "--baseline", help="baseline detector directory (fleet train --out)"),
+    target: list[Path] = typer.Option(..., "--target", help="the unit's free-motion upload, in time order"),
+    source_collisions: list[Path] = typer.Option(..., "--source-collisions", help="source collision recordings"),
+    out: Path = typer.Option(..., "--out", help="job folder: verdict.json, job.json, curves.csv, model.onnx"),
+    collision_ratio: str = typer.Option("0.025", "--collision-ratio", help="r_col, or 'auto' (line search)"),
+    gates: Path | None = typer.Option(None, "--gates", help="gate file (TOML); default: the packaged gates"),
+    holdout_minutes: float = typer.Option(15.0, "--holdout-minutes", help="last minutes of the upload, never trained"),
+    calibrate_threshold: bool = typer.Option(False, "--calibrate-threshold", help="choose the unit's threshold"),
+    freeze_modules: bool = typer.Option(False, "--freeze-modules", help="train only the concatenate network"),
+    max_epochs: int = typer.Option(20, "--max-epochs", min=1),
+    lr: float = typer.Option(2e-4, "--lr", help="fine-tuning learning rate"),
+    seed: int = typer.Option(0, "--seed"),
+    model_version: str = typer.Option("candidate", "--model-version", help="written into the ONNX metadata"),
+) -> None:
+    """Fine-tune on the data mixture, check the acceptance gates, export model.onnx only if they pass."""
+    err = Console(stderr=True)
+    try:
+        spec = FinetuneJobSpec(baseline=baseline, target=target, source_collisions=source_collisions, out=out,
+                               gates=gates, collision_ratio=_ratio(collision_ratio), holdout_minutes=holdout_minutes,
+                               calibrate_threshold=calibrate_threshold, freeze_modules=freeze_modules,
+                               max_epochs=max_epochs, lr=lr, seed=seed, model_version=model_version)
+        result = run_finetune_job(spec)
+    except (FinetuneJobError, MixtureError, RecordingError, DetectorError, GateFileError) as exc:
+        err.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+        raise typer.Exit(code=2) from None
+    (out / "manifest_extra.json").write_text(json.dumps(manifest_extra(result, spec), indent=2))
+    _print(result)
+    raise typer.Exit(code=0 if result.accepted else 1)
+
+
+def _print(result: FinetuneResult) -> None:
+    console = Console()
+    tries = Table(title="collision ratio tries", title_justify="left")
+    for col in ("r_col", "collision windows", "FPn/h (select, CF)", "DF rate (source)", "DD mean ms", "chosen"):
+        tries.add_column(col)
+    for t in result.tries:
+        tries.add_row(f"{t.collision_ratio:.5g}", str(t.collision_windows), _f(t.select_fpn_per_hour_cf),
+                      _f(t.source_df_rate), _f(t.source_dd_mean_ms), "✔" if t.chosen else "")
+    console.print(tries)
+    checks = Table(title=f"acceptance gates: {result.verdict.gates}", title_justify="left")
+    for col in ("check", "measured", "95 % bound", "limit", "result"):
+        checks.add_column(col)
+    for c in result.verdict.checks:
+        checks.add_row(c.name, _f(c.measured), _f(c.bound), f"{c.comparison} {c.limit:g}",
+                       "pass" if c.passed else f"[red]FAIL[/]: {c.reason}")
+    console.print(checks)
+    console.print(result.verdict.summary(), highlight=False)
+    if result.model_path:
+        console.print(f"model: {result.model_path} (threshold {result.threshold:g})", highlight=False)
+
+
+def _f(value: float | None) -> str:
+    return "–" if value is None else f"{value:.4g}"

@@ -1,0 +1,332 @@
+"""The fine-tuning job: baseline + one target unit's EOL upload → gated ONNX model for that unit.
+
+Entry point for the CLI and the fleet service: `run_finetune_job(spec)`. Steps: split the upload by
+time (the holdout is never trained on), mix source collisions at r_col (a number, or 'auto': a line
+search for the sensitivity of the baseline on its own units), fine-tune, optionally calibrate the
+unit's threshold on a calibration slice, evaluate on the holdouts, check the gates, and export
+`model.onnx` only when they pass. The verdict, resolved config, tries and curves are always written.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from pipelines.acceptance.gates import GateFile, GateVerdict, check_gates, load_gates
+from pipelines.data.recording import Recording, content_hash, read_recording
+from pipelines.evaluate import DetectionReport, evaluate_many
+from pipelines.evaluate.scoring import evaluate_detectors
+from pipelines.export import export_detector, load_onnx_detector, score_recording_onnx
+from pipelines.models.base import load_detector
+from pipelines.models.neural import NeuralDetector
+from pipelines.train.finetune import finetune_network
+from pipelines.train.mixture import (
+    MixtureError,
+    TimeSplit,
+    collision_windows,
+    describe,
+    free_windows,
+    mix,
+    split_source,
+    split_target,
+)
+
+JOB_SCHEMA_VERSION = 1
+THRESHOLD_CANDIDATES = (0.99, 0.995, 0.998, 0.999, 0.9995, 0.9998, 0.9999)
+
+
+class FinetuneJobError(ValueError):
+    """A fine-tuning job that cannot run: bad inputs, wrong baseline, export parity failure."""
+
+
+class LineSearch(BaseModel):
+    """The automatic collision-ratio search (reference/003 §IV-D)."""
+
+    model_config = ConfigDict(extra="forbid")
+    start: float = Field(0.025, gt=0)
+    max_tries: int = Field(5, ge=1, le=12)
+    dd_tolerance: float = Field(0.2, ge=0, description="mean DD may exceed the reference by this share")
+    df_tolerance: float = Field(0.02, ge=0, description="DF rate may exceed the reference by this much")
+
+
+class FinetuneJobSpec(BaseModel):
+    """Everything a fine-tuning job needs; written back fully resolved beside its outputs."""
+
+    model_config = ConfigDict(extra="forbid")
+    schema_version: Literal[1] = JOB_SCHEMA_VERSION
+    baseline: Path
+    target: list[Path] = Field(min_length=1)
+    source_collisions: list[Path] = Field(min_length=1)
+    out: Path
+    gates: Path | None = None
+    collision_ratio: float | Literal["auto"] = 0.025
+    line_search: LineSearch = Field(default_factory=LineSearch)
+    holdout_minutes: float = Field(15.0, gt=0)
+    select_minutes: float = Field(10.0, gt=0, description="calibration slice for 'auto' and threshold calibration")
+    source_holdout_fraction: float = Field(0.3, gt=0, lt=1)
+    calibrate_threshold: bool = False
+    fpn_target_per_hour: float = Field(0.0, ge=0, description="threshold calibration: FPn/h allowed on the slice")
+    freeze_modules: bool = False
+    lr: float = Field(2e-4, gt=0)
+    max_epochs: int = Field(20, ge=1)
+    seed: int = 0
+    model_version: str = "candidate"
+
+
+class Try(BaseModel):
+    """One fine-tuning run at one collision ratio, judged on the selection slice / source holdout."""
+
+    collision_ratio: float
+    target_windows: int
+    collision_windows: int
+    select_fpn_per_hour_cf: float | None
+    select_fpn_upper95_cf: float | None
+    source_df_rate: float | None
+    source_dd_mean_ms: float | None
+    chosen: bool = False
+
+
+class FinetuneResult(BaseModel):
+    """What a job produced: verdict, the chosen try, and where the files are."""
+
+    accepted: bool
+    verdict: GateVerdict
+    collision_ratio: float
+    threshold: float
+    tries: list[Try]
+    reference: dict[str, float | None]
+    holdout_target: DetectionReport
+    holdout_target_raw: DetectionReport
+    holdout_source: DetectionReport
+    model_path: Path | None
+    out: Path
+
+
+def _read_all(paths: list[Path]) -> list[Recording]:
+    return [read_recording(p) for p in paths]
+
+
+def _load_baseline(path: Path) -> NeuralDetector:
+    detector = load_detector(path)
+    if not isinstance(detector, NeuralDetector):
+        raise FinetuneJobError(f"{path}: baseline must be a neural detector (mnn, fc, cnn1d), got {detector.type_name}")
+    return detector
+
+
+def _evaluate(detector: NeuralDetector, recordings: list[Recording], gates: GateFile, threshold: float,
+              cf: bool = True) -> DetectionReport:
+    return evaluate_detectors([detector], recordings, threshold=threshold, cf_ms=gates.cf_ms if cf else 1,
+                              grace_ms=gates.grace_ms)
+
+
+class _Context:
+    """The split data and settings shared by every try of one job."""
+
+    def __init__(self, spec: FinetuneJobSpec, gates: GateFile, baseline: NeuralDetector) -> None:
+        self.spec, self.gates, self.baseline = spec, gates, baseline
+        needs_select = spec.collision_ratio == "auto" or spec.calibrate_threshold
+        target = _read_all(spec.target)
+        self.target: TimeSplit = split_target(target, spec.holdout_minutes * 60,
+                                              spec.select_minutes * 60 if needs_select else 0.0)
+        self.source: TimeSplit = split_source(_read_all(spec.source_collisions), spec.source_holdout_fraction)
+        _check_disjoint(self.target, self.source)
+        iv, scaler = baseline.input_version, baseline._scaler()
+        self.free = free_windows(self.target.train, iv, scaler)
+        self.collisions = collision_windows(self.source.train, iv, scaler)
+
+    def run_try(self, ratio: float, index: int) -> tuple[NeuralDetector, Try]:
+        spec = self.spec
+        mixture = mix(self.free, self.collisions, ratio, spec.seed)
+        detector, _ = finetune_network(self.baseline, mixture, self.spec.out / "tries" / f"{index:02d}",
+                                       seed=spec.seed, freeze_modules=spec.freeze_modules, lr=spec.lr,
+                                       max_epochs=spec.max_epochs)
+        source = _evaluate(detector, self.source.holdout, self.gates, self.gates.threshold)
+        select = _evaluate(detector, self.target.select, self.gates, self.gates.threshold) \
+            if self.target.select else None
+        return detector, Try(collision_ratio=ratio, target_windows=len(self.free), collision_windows=len(mixture) -
+                             len(self.free), select_fpn_per_hour_cf=select.fpn_per_hour if select else None,
+                             select_fpn_upper95_cf=select.fpn_per_hour_upper95 if select else None,
+                             source_df_rate=source.df_rate, source_dd_mean_ms=source.detection_delay_ms.mean)
+
+
+def _check_disjoint(target: TimeSplit, source: TimeSplit) -> None:
+    for split in (target, source):
+        hashes = split.hashes()
+        trained = set(hashes["train"])
+        if trained & (set(hashes["select"]) | set(hashes["holdout"])):
+            raise FinetuneJobError("a held-out slice has the same content as a training slice; refusing to run")
+
+
+def _search(ctx: _Context, reference: dict[str, float | None]) -> tuple[NeuralDetector, list[Try]]:
+    """Line search over r_col: halve on false alarms, double when less sensitive than the reference."""
+    ls, limit = ctx.spec.line_search, ctx.gates.false_positives.fpn_per_hour_upper95_max_cf
+    ratio, tries, models = ls.start, [], []
+    for index in range(ls.max_tries):
+        model, attempt = ctx.run_try(ratio, index)
+        tries.append(attempt)
+        models.append(model)
+        fp_ok = attempt.select_fpn_upper95_cf is not None and attempt.select_fpn_upper95_cf <= limit
+        sens_ok = _as_sensitive(attempt, reference, ls)
+        if fp_ok and sens_ok:
+            break
+        nxt = ratio / 2 if not fp_ok else ratio * 2
+        if (not fp_ok and not sens_ok) or any(abs(t.collision_ratio - nxt) < 1e-12 for t in tries):
+            break
+        ratio = nxt
+    best = _choose(tries, limit)
+    tries[best].chosen = True
+    return models[best], tries
+
+
+def _as_sensitive(attempt: Try, reference: dict[str, float | None], ls: LineSearch) -> bool:
+    ref_dd, ref_df = reference["dd_mean_ms"], reference["df_rate"]
+    if attempt.source_dd_mean_ms is None or attempt.source_df_rate is None:
+        return False
+    dd_ok = ref_dd is None or attempt.source_dd_mean_ms <= ref_dd * (1 + ls.dd_tolerance)
+    df_ok = ref_df is None or attempt.source_df_rate <= ref_df + ls.df_tolerance
+    return dd_ok and df_ok
+
+
+def _choose(tries: list[Try], limit: float) -> int:
+    """Pick the most sensitive try whose false alarms pass; otherwise the one with fewest false alarms."""
+    def fpn(t: Try) -> float:
+        return t.select_fpn_upper95_cf if t.select_fpn_upper95_cf is not None else float("inf")
+
+    passing = [i for i, t in enumerate(tries) if fpn(t) <= limit]
+    if passing:
+        return min(passing, key=lambda i: (tries[i].source_df_rate or 0.0, tries[i].source_dd_mean_ms or 1e9))
+    return min(range(len(tries)), key=lambda i: fpn(tries[i]))
+
+
+def calibrate_threshold(detector: NeuralDetector, recordings: list[Recording], gates: GateFile,
+                        fpn_target_per_hour: float) -> float:
+    """Return the lowest candidate threshold whose FPn/h (with CF) on `recordings` meets the target."""
+    from pipelines.evaluate.scoring import score_recordings
+
+    parts = score_recordings([detector], recordings)
+    for threshold in THRESHOLD_CANDIDATES:
+        if threshold < gates.threshold:
+            continue
+        report = evaluate_many(parts, threshold=threshold, cf_ms=gates.cf_ms, grace_ms=gates.grace_ms,
+                               dt_s=1.0 / recordings[0].header.rate_hz)
+        if (report.fpn_per_hour or 0.0) <= fpn_target_per_hour:
+            return threshold
+    return THRESHOLD_CANDIDATES[-1]
+
+
+def _write_json(path: Path, payload: Any) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    with os.fdopen(fd, "w") as fh:
+        json.dump(payload, fh, indent=2, sort_keys=True, default=str)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def _reference(ctx: _Context) -> dict[str, float | None]:
+    """The sensitivity to match: the baseline on the held-out collisions of its own (source) units."""
+    report = _evaluate(ctx.baseline, ctx.source.holdout, ctx.gates, ctx.gates.threshold)
+    return {"dd_mean_ms": report.detection_delay_ms.mean, "df_rate": report.df_rate}
+
+
+def _train(ctx: _Context, reference: dict[str, float | None]) -> tuple[NeuralDetector, list[Try]]:
+    if ctx.spec.collision_ratio == "auto":
+        return _search(ctx, reference)
+    model, attempt = ctx.run_try(float(ctx.spec.collision_ratio), 0)
+    attempt.chosen = True
+    return model, [attempt]
+
+
+def _training_hashes(ctx: _Context) -> list[str]:
+    return sorted({content_hash(r) for r in ctx.target.train + ctx.source.train})
+
+
+def _export(ctx: _Context, model: NeuralDetector, threshold: float, holdout: DetectionReport) -> Path:
+    """Export model.onnx and prove the artifact scores the target holdout exactly as torch did."""
+    path = ctx.spec.out / "model.onnx"
+    export_detector(model, path, ctx.target.train[:1] + ctx.source.train[:1], model_version=ctx.spec.model_version,
+                    threshold=threshold, cf_ms=ctx.gates.cf_ms, training_data_sha256=_training_hashes(ctx),
+                    extra={"baseline": str(ctx.spec.baseline), "serial": ctx.target.train[0].header.serial})
+    artifact = load_onnx_detector(path)
+    parts = [(score_recording_onnx(artifact, r), r.collision, r.header.tool_mass_kg, r.segment_start)
+             for r in ctx.target.holdout]
+    onnx_report = evaluate_many(parts, threshold=threshold, cf_ms=ctx.gates.cf_ms, grace_ms=ctx.gates.grace_ms,
+                                dt_s=1.0 / ctx.target.holdout[0].header.rate_hz)
+    if onnx_report.false_positives != holdout.false_positives:
+        path.unlink(missing_ok=True)
+        raise FinetuneJobError(f"ONNX artifact gives {onnx_report.false_positives} false alarms on the holdout, "
+                               f"torch {holdout.false_positives}; not exported")
+    return path
+
+
+def run_finetune_job(spec: FinetuneJobSpec) -> FinetuneResult:
+    """Run one fine-tuning job end to end; write verdict.json, job.json, curves.csv and, if accepted, model.onnx."""
+    spec.out.mkdir(parents=True, exist_ok=True)
+    (spec.out / "model.onnx").unlink(missing_ok=True)  # a stale artifact must never look like this job's
+    gates = load_gates(spec.gates)
+    try:
+        ctx = _Context(spec, gates, _load_baseline(spec.baseline))
+    except MixtureError as exc:
+        raise FinetuneJobError(str(exc)) from None
+    reference = _reference(ctx)
+    model, tries = _train(ctx, reference)
+    threshold = gates.threshold
+    if spec.calibrate_threshold:
+        threshold = calibrate_threshold(model, ctx.target.select, gates, spec.fpn_target_per_hour)
+    holdout = _evaluate(model, ctx.target.holdout, gates, threshold)
+    holdout_raw = _evaluate(model, ctx.target.holdout, gates, threshold, cf=False)
+    source = _evaluate(model, ctx.source.holdout, gates, threshold)
+    verdict = check_gates(gates, source, holdout, holdout_raw)
+    model.save(spec.out / "detector")
+    chosen = next(i for i, t in enumerate(tries) if t.chosen)
+    shutil.copyfile(spec.out / "tries" / f"{chosen:02d}" / "logs" / "metrics.csv", spec.out / "curves.csv")
+    path = _export(ctx, model, threshold, holdout) if verdict.accepted else None
+    result = FinetuneResult(accepted=verdict.accepted, verdict=verdict, collision_ratio=tries[chosen].collision_ratio,
+                            threshold=threshold, tries=tries, reference=reference, holdout_target=holdout,
+                            holdout_target_raw=holdout_raw, holdout_source=source, model_path=path, out=spec.out)
+    _write_outputs(ctx, result)
+    return result
+
+
+def _write_outputs(ctx: _Context, result: FinetuneResult) -> None:
+    out = ctx.spec.out
+    _write_json(out / "verdict.json", result.verdict.model_dump(mode="json"))
+    _write_json(out / "report.json", result.model_dump(mode="json", exclude={"verdict"}))
+    _write_json(out / "job.json", {
+        "spec": ctx.spec.model_dump(mode="json"), "gates": ctx.gates.model_dump(mode="json"),
+        "split_minutes": {"target": describe(ctx.target), "source": describe(ctx.source)},
+        "hashes": {"target": ctx.target.hashes(), "source": ctx.source.hashes()},
+        "tries": [t.model_dump() for t in result.tries], "reference": result.reference,
+        "threshold": result.threshold, "collision_ratio": result.collision_ratio})
+
+
+def manifest_extra(result: FinetuneResult, spec: FinetuneJobSpec, parent: tuple[str, int] | None = None) -> dict:
+    """Return the training side of the registry manifest (registry ManifestExtra, schema 1) as JSON data."""
+    job = json.loads((spec.out / "job.json").read_text())
+    datasets = [{"name": name, "sha256": h, "role": role}
+                for name, roles in (("target-free-motion", job["hashes"]["target"]),
+                                    ("source-collisions", job["hashes"]["source"]))
+                for role, hashes in roles.items() for h in hashes]
+    metrics = {"df": result.holdout_source.missed, "events": result.holdout_source.events,
+               "dd_mean_ms": result.holdout_source.detection_delay_ms.mean,
+               "dd_p95_ms": result.holdout_source.detection_delay_ms.p95,
+               "fpn_per_h_cf": result.holdout_target.fpn_per_hour,
+               "fpn_per_h_cf_upper95": result.holdout_target.fpn_per_hour_upper95,
+               "fpn_per_h_raw": result.holdout_target_raw.fpn_per_hour, "threshold": result.threshold}
+    extra: dict[str, Any] = {
+        "schema_version": 1, "datasets": datasets, "metrics": metrics,
+        "gate": result.verdict.model_dump(mode="json"),
+        "hyperparameters": {"r_col": result.collision_ratio, "learning_rate": spec.lr, "epochs": spec.max_epochs,
+                            "seed": spec.seed, "extra": {"freeze_modules": spec.freeze_modules,
+                                                         "holdout_minutes": spec.holdout_minutes}},
+        "description": f"fine-tuned from {spec.baseline} on {len(spec.target)} target recording(s)"}
+    if parent is not None:
+        extra["parent"] = {"name": parent[0], "version": parent[1]}
+    return extra

@@ -1,0 +1,39 @@
+"""Twin data and a small baseline for the transfer-learning tests (built once per session)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from pipelines.data.recording import Recording, write_recording
+from pipelines.sim import Session, simulate, twin_config
+from pipelines.train import train_detector
+
+
+@dataclass
+class TransferData:
+    baseline_dir: Path
+    source_collisions: list[Path]
+    target_upload: list[Path]
+    target: list[Recording]
+
+
+@pytest.fixture(scope="session")
+def transfer_data(tmp_path_factory) -> TransferData:
+    root = tmp_path_factory.mktemp("transfer")
+    twin = twin_config("ur5")
+
+    def sim(serial: str, scenario: str, tool: float, seconds: float, session: str) -> Path:
+        rec = simulate(twin, Session(serial, 3, scenario, tool, seconds, session=session))
+        return write_recording(rec, root / f"{serial}_{scenario}_{tool:g}_{session}.parquet")
+
+    source = [sim("SRC-1", "collision_session", 2.0, 150, "a"), sim("SRC-2", "collision_session", 0.0, 150, "a")]
+    source_free = [sim("SRC-1", "free_motion", 2.0, 90, "b")]
+    target = [sim("TGT-3", "free_motion", 2.0, 150, "u0"), sim("TGT-3", "free_motion", 0.0, 150, "u1")]
+    baseline = root / "baseline"
+    train_detector("mnn", "ver4", source + source_free, out_dir=baseline, max_epochs=6, seed=0, num_threads=1)
+    from pipelines.data.recording import read_recording
+
+    return TransferData(baseline, source, target, [read_recording(p) for p in target])

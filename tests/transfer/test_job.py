@@ -1,0 +1,99 @@
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from fleet.cli import app
+from pipelines.evaluate import evaluate_many
+from pipelines.export import load_onnx_detector, score_recording_onnx
+from pipelines.models import load_detector
+from pipelines.train.job import FinetuneJobError, FinetuneJobSpec, run_finetune_job
+
+LENIENT = """schema_version = 1
+name = "test-lenient"
+robot_model = "ur5"
+[detection]
+df_rate_upper95_max = 1.0
+dd_mean_ms_max = 10000
+dd_p95_ms_max = 10000
+[false_positives]
+fpn_per_hour_upper95_max_cf = 100000
+[evidence]
+min_collisions = 1
+min_free_motion_minutes = 0.5
+"""
+
+
+def _gates(tmp_path: Path, text: str = LENIENT) -> Path:
+    path = tmp_path / "gates.toml"
+    path.write_text(text)
+    return path
+
+
+def _spec(data, tmp_path: Path, **kw) -> FinetuneJobSpec:
+    return FinetuneJobSpec(baseline=data.baseline_dir, target=data.target_upload,
+                           source_collisions=data.source_collisions, out=tmp_path / "job", holdout_minutes=1.0,
+                           max_epochs=2, **kw)
+
+
+def test_accepted_job_exports_a_model_that_scores_like_torch(transfer_data, tmp_path):
+    result = run_finetune_job(_spec(transfer_data, tmp_path, gates=_gates(tmp_path)))
+    assert result.accepted and result.model_path == tmp_path / "job" / "model.onnx"
+    out = tmp_path / "job"
+    assert {"verdict.json", "job.json", "curves.csv", "report.json", "model.onnx"} <= {p.name for p in out.iterdir()}
+    job = json.loads((out / "job.json").read_text())
+    assert job["split_minutes"]["target"]["holdout"] == pytest.approx(1.0)
+    assert not set(job["hashes"]["target"]["holdout"]) & set(job["hashes"]["target"]["train"])
+    artifact = load_onnx_detector(result.model_path)
+    assert set(json.loads(artifact.metadata["training_data_sha256"])) == set(
+        job["hashes"]["target"]["train"] + job["hashes"]["source"]["train"])
+    # the ONNX scorer and the torch scorer give the same DD / DF / FPn on held-out data
+    torch_detector = load_detector(out / "detector")
+    from pipelines.data.recording import read_recording
+    from pipelines.train.mixture import split_source
+
+    held = split_source([read_recording(p) for p in transfer_data.source_collisions], 0.3).holdout
+    kw = {"threshold": 0.99, "cf_ms": 3, "grace_ms": 50}
+    a = evaluate_many([(torch_detector.score(r), r.collision, r.header.tool_mass_kg) for r in held], **kw)
+    b = evaluate_many([(score_recording_onnx(artifact, r), r.collision, r.header.tool_mass_kg) for r in held], **kw)
+    assert (a.events, a.missed, a.false_positives, a.detection_delay_ms) == (
+        b.events, b.missed, b.false_positives, b.detection_delay_ms)
+
+
+def test_failing_gate_gives_a_verdict_with_the_reason_and_no_model(transfer_data, tmp_path):
+    strict = LENIENT.replace("min_collisions = 1", "min_collisions = 100000")
+    result = run_finetune_job(_spec(transfer_data, tmp_path, gates=_gates(tmp_path, strict)))
+    assert not result.accepted and result.model_path is None
+    assert not (tmp_path / "job" / "model.onnx").exists()
+    verdict = json.loads((tmp_path / "job" / "verdict.json").read_text())
+    failed = [c for c in verdict["checks"] if not c["passed"]]
+    assert [c["name"] for c in failed] == ["evidence.collisions"]
+    assert "at least 1e+05 needed" in failed[0]["reason"]
+
+
+def test_cli_exit_codes(transfer_data, tmp_path):
+    runner = CliRunner()
+    base = ["finetune", "--baseline", str(transfer_data.baseline_dir), "--out", str(tmp_path / "cli"),
+            "--holdout-minutes", "1", "--max-epochs", "1", "--gates", str(_gates(tmp_path))]
+    base += [x for p in transfer_data.target_upload for x in ("--target", str(p))]
+    base += [x for p in transfer_data.source_collisions for x in ("--source-collisions", str(p))]
+    ok = runner.invoke(app, base)
+    assert ok.exit_code == 0, ok.output
+    assert json.loads((tmp_path / "cli" / "manifest_extra.json").read_text())["hyperparameters"]["r_col"] == 0.025
+    bad = runner.invoke(app, base + ["--holdout-minutes", "60"])
+    assert bad.exit_code == 2 and "leaves 0.0 min to train on" in bad.output
+    bad_ratio = runner.invoke(app, base + ["--collision-ratio", "lots"])
+    assert bad_ratio.exit_code == 2
+
+
+def test_baseline_must_be_a_neural_detector(transfer_data, tmp_path):
+    from pipelines.models.mob import MOBFrictionDetector
+    from pipelines.data.recording import read_recording
+
+    mob = MOBFrictionDetector()
+    mob.fit([read_recording(transfer_data.target_upload[0])])
+    mob.save(tmp_path / "mob")
+    spec = _spec(transfer_data, tmp_path, gates=_gates(tmp_path))
+    with pytest.raises(FinetuneJobError, match="baseline must be a neural detector"):
+        run_finetune_job(spec.model_copy(update={"baseline": tmp_path / "mob"}))
