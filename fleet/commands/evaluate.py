@@ -19,7 +19,7 @@ def evaluate_cmd(
     model: list[Path] = typer.Option(..., "--model", help="detector directory; repeat for a K-member AND ensemble"),
     threshold: float = typer.Option(0.99, "--threshold", help="alarm when P(collision) exceeds this"),
     cf_ms: float = typer.Option(3.0, "--cf-ms", help="continuous filter t_c in ms (1 = none)"),
-    grace_ms: float = typer.Option(50.0, "--grace-ms", help="an alarm up to this long after a collision still detects it"),
+    grace_ms: float = typer.Option(50.0, "--grace-ms", help="an alarm this long after a collision still detects it"),
     onset_tolerance_ms: float = typer.Option(0.0, "--onset-tolerance-ms",
                                              help="how early before the labelled onset an alarm still counts"),
     json_out: Path | None = typer.Option(None, "--json", help="write the full report as JSON here"),

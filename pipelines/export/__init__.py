@@ -1,6 +1,6 @@
 """Model artifact: single-file ONNX export with scaling inside the graph, parity checks, loader."""
 
-from pipelines.export.detector_export import export_detector, score_recording_onnx, scaling_affine
+from pipelines.export.detector_export import export_detector, scaling_affine, score_recording_onnx
 from pipelines.export.onnx_artifact import (
     INPUT_NAME,
     OUTPUT_NAME,

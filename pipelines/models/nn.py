@@ -264,8 +264,8 @@ class CNN1D(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Return logits [batch, 2] for windows [batch, 6, 5F]; channels = joint × feature, length 5."""
         _check_windows(x, self.width)
-        b = len(x)
-        h = x.reshape(b, N_JOINTS, STEPS, self.n_features).permute(0, 1, 3, 2).reshape(b, -1, STEPS)
+        h = x.reshape(-1, N_JOINTS, STEPS, self.n_features).permute(0, 1, 3, 2)
+        h = h.reshape(-1, N_JOINTS * self.n_features, STEPS)
         for conv, norm in zip(self.convs, self.norms, strict=True):
             h = F.relu(norm(conv(h)))
         return self.linear(h.flatten(1))

@@ -19,7 +19,9 @@ import torch
 
 from pipelines.data.recording import Recording
 from pipelines.features import (
+    N_STEPS,
     MinMaxScaler,
+    feature_names,
     input_features,
     training_window_ends,
     window_spacing,
@@ -90,7 +92,8 @@ def build_windows(recordings: Sequence[Recording], input_version: str, scaler: M
             windows.append(windows_at(scaler.transform(features), ends, spacing))
             labels.append(np.asarray(rec.collision, dtype=bool)[ends])
     if not windows:
-        return WindowSet(torch.empty(0), torch.empty(0, dtype=torch.long))
+        width = N_STEPS * len(feature_names(input_version))
+        return WindowSet(torch.empty(0, 6, width), torch.empty(0, dtype=torch.long))
     return WindowSet(torch.from_numpy(np.concatenate(windows)),
                      torch.from_numpy(np.concatenate(labels)).long())
 
@@ -106,7 +109,7 @@ class TensorBatches:
     def __init__(self, data: WindowSet, batch_size: int, shuffle: bool, seed: int = 0) -> None:
         self.data, self.batch_size, self.shuffle = data, batch_size, shuffle
         self.generator = torch.Generator().manual_seed(seed)
-        self._flat = data.windows.reshape(len(data), -1)
+        self._flat = data.windows.flatten(1)
 
     def __len__(self) -> int:
         m = len(self.data)

@@ -76,3 +76,9 @@ def test_config_presets_and_errors():
         resolve_config("slow")
     with pytest.raises(TrainConfigError, match="invalid training option batch_size"):
         resolve_config(batch_size=1)
+
+
+def test_empty_validation_split_has_the_window_shape():
+    data = WindowDataModule([synthetic_recording(seconds=3.0)], "ver2", resolve_config(val_fraction=0.0))
+    assert not data.has_validation and data.val_set.windows.shape == (0, 6, 5)
+    assert list(data.val_dataloader()) == []

@@ -88,8 +88,8 @@ def test_cli_exit_codes(transfer_data, tmp_path):
 
 
 def test_baseline_must_be_a_neural_detector(transfer_data, tmp_path):
-    from pipelines.models.mob import MOBFrictionDetector
     from pipelines.data.recording import read_recording
+    from pipelines.models.mob import MOBFrictionDetector
 
     mob = MOBFrictionDetector()
     mob.fit([read_recording(transfer_data.target_upload[0])])
