@@ -1,0 +1,65 @@
+"""Fine-tune job wall time: a 1-hour 1 kHz target upload on disk → gated, exported ONNX (budget ≤ 120 s).
+
+Uses the twin fleet of deploy/fleet_transfer.toml (simulate it first:
+`fleet sim fleet --config deploy/fleet_transfer.toml --out data/transfer --workers 2`) and a
+baseline directory (`fleet train ... --out runs/baseline_2src`). Prints the job's wall time with
+the time to merely read the same recordings measured in this process, and the gate verdict.
+
+    .venv/bin/python benchmarks/bench_finetune.py [--data data/transfer] [--baseline runs/baseline_2src]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+from pipelines.data.recording import read_recording
+from pipelines.sim.fleet import read_manifest
+from pipelines.train.job import FinetuneJobSpec, run_finetune_job
+
+BUDGET_S = 120.0
+
+
+def files(data: Path, serial_role: str, split: str, scenario: str) -> list[Path]:
+    """Recording paths of the fleet manifest for one role, split and scenario, in manifest order."""
+    manifest = read_manifest(data)
+    return [data / r["path"] for r in manifest["recordings"]
+            if r["role"] == serial_role and r["split"] == split and r["scenario"] == scenario]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", type=Path, default=Path("data/transfer"))
+    parser.add_argument("--baseline", type=Path, default=Path("runs/baseline_2src"))
+    parser.add_argument("--epochs", type=int, default=20)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    upload = files(args.data, "target", "upload", "free_motion")
+    sources = files(args.data, "source", "train", "collision_session")
+    t0 = time.perf_counter()
+    minutes = sum(read_recording(p).duration_s for p in upload) / 60
+    for p in sources:
+        read_recording(p)
+    read_s = time.perf_counter() - t0
+    with tempfile.TemporaryDirectory() as tmp:
+        spec = FinetuneJobSpec(baseline=args.baseline, target=upload, source_collisions=sources,
+                               out=Path(tmp) / "job", max_epochs=args.epochs)
+        t0 = time.perf_counter()
+        result = run_finetune_job(spec)
+        job_s = time.perf_counter() - t0
+    print(f"target upload {minutes:.1f} min at 1 kHz in {len(upload)} files, {len(sources)} source collision files; "
+          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
+    print(f"reading all inputs once: {read_s:6.1f} s")
+    print(f"fine-tune job ({args.epochs} epochs, r_col {result.collision_ratio:g}): {job_s:6.1f} s = "
+          f"{job_s / read_s:.1f}x the read time, {job_s / BUDGET_S:.2f}x the {BUDGET_S:g} s budget "
+          f"({'met' if job_s <= BUDGET_S else 'NOT met'})")
+    print(f"verdict: {result.verdict.summary()}")
+
+
+if __name__ == "__main__":
+    main()

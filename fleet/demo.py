@@ -1,0 +1,108 @@
+"""`make demo`: the whole Cobot Fleet path on one machine with the embedded defaults.
+
+Simulates two source units and one target (the digital twin), trains a baseline MNN on the sources,
+publishes it to a local registry, fine-tunes it on the target's free-motion upload with the data
+mixture, checks the (demo) acceptance gates, and publishes the signed unit model as a candidate.
+Everything lands under runs/demo (or DIR): recordings, models, the job folder and the registry.
+
+    python -m fleet.demo [DIR]
+"""
+
+from __future__ import annotations
+
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import torch
+from rich.console import Console
+
+from pipelines.data.recording import read_recording
+from pipelines.export import export_detector
+from pipelines.sim.fleet import load_fleet_config, read_manifest, run_fleet
+from pipelines.train import train_detector
+from pipelines.train.job import FinetuneJobSpec, manifest_extra, run_finetune_job
+from registry.api import Registry
+from registry.manifest import load_manifest_extra
+
+DEPLOY = Path(__file__).resolve().parent.parent / "deploy"
+console = Console()
+
+
+def _files(data: Path, role: str, split: str, scenario: str | None = None) -> list[Path]:
+    return [data / r["path"] for r in read_manifest(data)["recordings"]
+            if r["role"] == role and r["split"] == split and (scenario is None or r["scenario"] == scenario)]
+
+
+def simulate(root: Path) -> Path:
+    """Simulate the demo fleet (skipped when its manifest is already there)."""
+    data = root / "fleet"
+    if not (data / "manifest.json").exists():
+        run_fleet(load_fleet_config(DEPLOY / "fleet_demo.toml"), data, workers=2,
+                  on_done=lambda e: console.print(f"  simulated {e['path']}: {e['duration_s']:.0f} s, "
+                                                  f"{e['collision_events']} collisions", highlight=False))
+    return data
+
+
+def baseline(root: Path, data: Path, reg: Registry) -> Path:
+    """Train the baseline MNN on both source units and publish it as mnn-ur5@production."""
+    out = root / "baseline"
+    files = _files(data, "source", "train")
+    detector = train_detector("mnn", "ver4", files, out_dir=out, max_epochs=15, seed=0, num_threads=1)
+    recs = [read_recording(p) for p in files[:2]]
+    onnx = export_detector(detector, out / "model.onnx", recs, model_version="baseline", threshold=0.99, cf_ms=3,
+                           training_data_sha256=[])
+    manifest = reg.publish(onnx, name="mnn-ur5", kind="baseline", actor="demo")
+    reg.set_alias(f"mnn-ur5:{manifest.version}", "production", actor="demo", reason="demo baseline")
+    console.print(f"  baseline mnn-ur5:{manifest.version} published and promoted to production", highlight=False)
+    return out
+
+
+def finetune(root: Path, data: Path, base: Path, reg: Registry) -> None:
+    """Fine-tune for the target unit, gate it, and publish the signed model as unit/SN@candidate."""
+    spec = FinetuneJobSpec(baseline=base, target=_files(data, "target", "upload"),
+                           source_collisions=_files(data, "source", "train", "collision_session"),
+                           out=root / "job", gates=DEPLOY / "gates_demo.toml", holdout_minutes=4.0, max_epochs=15)
+    result = run_finetune_job(spec)
+    console.print(f"  {result.verdict.summary()}", highlight=False)
+    for check in result.verdict.checks:
+        shown = "–" if check.measured is None else f"{check.measured:.3g}"
+        bound = "" if check.bound is None else f" (95 % bound {check.bound:.3g})"
+        console.print(f"    {check.name:36s} {shown}{bound} {check.comparison} {check.limit:g}  "
+                      f"{'pass' if check.passed else 'FAIL'}", highlight=False)
+    if not result.accepted or result.model_path is None:
+        console.print("  no model published: a model that fails its gates is never released", highlight=False)
+        return
+    serial = read_recording(spec.target[0]).header.serial
+    parent = reg.resolve("mnn-ur5@production")
+    extra = load_manifest_extra(manifest_extra(result, spec, parent=(parent.name, parent.version)))
+    manifest = reg.publish(result.model_path, name=f"unit/{serial}", kind="unit", serial=serial, extra=extra,
+                           actor="demo")
+    reg.set_alias(f"unit/{serial}:{manifest.version}", "candidate", actor="demo", reason="passed gates")
+    report = reg.verify()
+    console.print(f"  unit/{serial}:{manifest.version} signed ({manifest.signature.key_id if manifest.signature else '-'})"
+                  f" and set as candidate; registry verify: {report.checked} models, "
+                  f"{'ok' if report.ok else report.problems}", highlight=False)
+
+
+def main(argv: list[str]) -> None:
+    """Run the demo into runs/demo or the folder given as the only argument."""
+    torch.set_num_threads(1)
+    root = Path(argv[0]) if argv else Path("runs/demo")
+    for stale in ("job", "baseline", "home"):
+        shutil.rmtree(root / stale, ignore_errors=True)
+    started = time.perf_counter()
+    console.rule("1. digital twin: two source units and one target")
+    data = simulate(root)
+    with Registry.open_home(root / "home") as reg:
+        reg.keygen(actor="demo")
+        console.rule("2. baseline MNN on the source units")
+        base = baseline(root, data, reg)
+        console.rule("3. fine-tune for the target unit: data mixture, gates, signed ONNX")
+        finetune(root, data, base, reg)
+    console.rule(f"done in {time.perf_counter() - started:.0f} s; inspect with: fleet registry list --home {root / 'home'}")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
