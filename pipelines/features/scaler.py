@@ -13,13 +13,12 @@ The scaler travels with the model as JSON (`to_json` / `from_json`, `save` / `lo
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from pipelines.atomic import write_json_atomic
 from pipelines.features.inputs import FeatureError, feature_names
 
 SCALER_FORMAT = 1
@@ -115,18 +114,7 @@ class MinMaxScaler:
 
     def save(self, path: str | Path) -> Path:
         """Write the scaler JSON atomically (temp file, fsync, rename)."""
-        path = Path(path)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "w") as fh:
-                json.dump(self.to_json(), fh, indent=2)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        return path
+        return write_json_atomic(path, self.to_json(), sort_keys=False)
 
     @classmethod
     def load(cls, path: str | Path) -> MinMaxScaler:

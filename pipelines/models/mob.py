@@ -23,8 +23,6 @@ eq. 18 verbatim), and every threshold is kept separately for standstill (|q̇| <
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,6 +31,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from pipelines.atomic import write_json_atomic
 from pipelines.data.recording import N_JOINTS, Recording
 from pipelines.evaluate import evaluate_many
 from pipelines.models.base import Detector, DetectorError, register_detector
@@ -260,7 +259,7 @@ class MOBFrictionDetector(Detector):
 
     def save_state(self, directory: Path) -> None:
         """Write friction parameters, σ, max errors and thresholds as JSON (atomically)."""
-        _write_json_atomic(Path(directory) / STATE_FILE, self._fitted().to_json())
+        write_json_atomic(Path(directory) / STATE_FILE, self._fitted().to_json())
 
     @classmethod
     def load_state(cls, directory: Path, config: dict[str, Any]) -> MOBFrictionDetector:
@@ -313,17 +312,3 @@ def segment_firsts(segment_start: np.ndarray) -> np.ndarray:
     firsts = np.asarray(segment_start, dtype=bool).copy()
     firsts[:1] = True
     return firsts
-
-
-def _write_json_atomic(path: Path, payload: dict[str, Any]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(payload, fh, indent=2, sort_keys=True)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise

@@ -13,8 +13,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
-import tempfile
 import tomllib
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
@@ -26,6 +24,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from pipelines.atomic import write_json_atomic
 from pipelines.data.recording import read_recording
 from pipelines.sim.config import SimConfigError, TwinConfig, twin_config
 from pipelines.sim.runner import Session, simulate_to_file
@@ -229,18 +228,7 @@ def write_manifest(
         ],
         "recordings": entries,
     }
-    path = out_dir / MANIFEST_NAME
-    fd, tmp = tempfile.mkstemp(prefix=".manifest.", suffix=".tmp", dir=out_dir)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(manifest, fh, indent=1)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return write_json_atomic(out_dir / MANIFEST_NAME, manifest, indent=1, sort_keys=False)
 
 
 def read_manifest(path: str | Path) -> dict[str, Any]:

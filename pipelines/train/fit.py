@@ -11,9 +11,7 @@ thread count and Lightning's log level.
 from __future__ import annotations
 
 import contextlib
-import json
 import logging
-import os
 import platform
 import sys
 import tempfile
@@ -28,6 +26,7 @@ import torch
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.loggers import CSVLogger
 
+from pipelines.atomic import write_json_atomic
 from pipelines.data.recording import Recording, content_hash, read_recording
 from pipelines.models.base import Detector, detector_types
 from pipelines.models.neural import NeuralDetector
@@ -170,7 +169,7 @@ def train_detector(detector: str = "mnn", input_version: str = "ver4",
     if out_dir is not None:
         out = Path(out_dir)
         model.save(out)
-        _write_json_atomic(out / TRAIN_CONFIG_FILE, _resolved(model, detector, input_version, recs))
+        write_json_atomic(out / TRAIN_CONFIG_FILE, _resolved(model, detector, input_version, recs))
     return model
 
 
@@ -183,16 +182,3 @@ def _resolved(model: Detector, detector: str, input_version: str,
     neural = isinstance(model, NeuralDetector)
     return {"detector": detector, "input_version": input_version if neural else None,
             "config": model.config(), "data": data, "versions": versions}
-
-
-def _write_json_atomic(path: Path, payload: dict[str, Any]) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(payload, fh, indent=2, sort_keys=True)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise

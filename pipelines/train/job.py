@@ -10,15 +10,14 @@ unit's threshold on a calibration slice, evaluate on the holdouts, check the gat
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import tempfile
 from pathlib import Path
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from pipelines.acceptance.gates import GateFile, GateVerdict, check_gates, load_gates
+from pipelines.atomic import write_json_atomic
 from pipelines.data.recording import Recording, content_hash, read_recording
 from pipelines.evaluate import DetectionReport, evaluate_many
 from pipelines.evaluate.scoring import evaluate_detectors
@@ -220,16 +219,6 @@ def calibrate_threshold(detector: NeuralDetector, recordings: list[Recording], g
     return THRESHOLD_CANDIDATES[-1]
 
 
-def _write_json(path: Path, payload: Any) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(fd, "w") as fh:
-        json.dump(payload, fh, indent=2, sort_keys=True, default=str)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-
-
 def _reference(ctx: _Context) -> dict[str, float | None]:
     """The sensitivity to match: the baseline on the held-out collisions of its own (source) units."""
     report = _evaluate(ctx.baseline, ctx.source.holdout, ctx.gates, ctx.gates.threshold)
@@ -297,9 +286,9 @@ def run_finetune_job(spec: FinetuneJobSpec) -> FinetuneResult:
 
 def _write_outputs(ctx: _Context, result: FinetuneResult) -> None:
     out = ctx.spec.out
-    _write_json(out / "verdict.json", result.verdict.model_dump(mode="json"))
-    _write_json(out / "report.json", result.model_dump(mode="json", exclude={"verdict"}))
-    _write_json(out / "job.json", {
+    write_json_atomic(out / "verdict.json", result.verdict.model_dump(mode="json"))
+    write_json_atomic(out / "report.json", result.model_dump(mode="json", exclude={"verdict"}))
+    write_json_atomic(out / "job.json", {
         "spec": ctx.spec.model_dump(mode="json"), "gates": ctx.gates.model_dump(mode="json"),
         "split_minutes": {"target": describe(ctx.target), "source": describe(ctx.source)},
         "hashes": {"target": ctx.target.hashes(), "source": ctx.source.hashes()},
