@@ -289,8 +289,9 @@ days (other start warmth, other noise):
 ## Speed
 
 Median over the calibration runs above: {speed:.1f} µs per simulated 1 kHz step including the
-observer and writing nothing ({rt:.0f}× real time per core; budget ≥ 50×). `benchmarks/bench_sim.py`
-breaks it down.
+observer and writing nothing ({rt:.0f}× real time per core; budget ≥ 50×), with a load average of
+{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs while it ran (other work on the machine slows it:
+`benchmarks/bench_sim.py` on a quiet machine breaks it down; see docs/benchmarks.md).
 
 ## Where the twin still differs, and why
 
