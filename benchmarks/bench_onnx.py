@@ -18,10 +18,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
-
 from bench_replay import detector, hour
+
 from pipelines.export import INPUT_NAME, OUTPUT_NAME, ScoringGraph, export_detector, load_onnx_detector, scaling_affine
-from pipelines.features import input_features, window_spacing, windows_at
+from pipelines.features import input_features, windows_at
 from pipelines.features.windows import training_window_ends
 
 BUDGET_P50_US = 10.0
