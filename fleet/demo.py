@@ -81,8 +81,9 @@ def finetune(root: Path, data: Path, base: Path, reg: Registry) -> None:
                            actor="demo")
     reg.set_alias(f"unit/{serial}:{manifest.version}", "candidate", actor="demo", reason="passed gates")
     report = reg.verify()
-    console.print(f"  unit/{serial}:{manifest.version} signed ({manifest.signature.key_id if manifest.signature else '-'})"
-                  f" and set as candidate; registry verify: {report.checked} models, "
+    key = manifest.signature.key_id if manifest.signature else "-"
+    console.print(f"  unit/{serial}:{manifest.version} signed (key {key}) and set as candidate; "
+                  f"registry verify: {report.checked} models, "
                   f"{'ok' if report.ok else report.problems}", highlight=False)
 
 
@@ -101,7 +102,8 @@ def main(argv: list[str]) -> None:
         base = baseline(root, data, reg)
         console.rule("3. fine-tune for the target unit: data mixture, gates, signed ONNX")
         finetune(root, data, base, reg)
-    console.rule(f"done in {time.perf_counter() - started:.0f} s; inspect with: fleet registry list --home {root / 'home'}")
+    elapsed = time.perf_counter() - started
+    console.rule(f"done in {elapsed:.0f} s; inspect with: fleet registry list --home {root / 'home'}")
 
 
 if __name__ == "__main__":
