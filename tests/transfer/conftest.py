@@ -33,7 +33,8 @@ def transfer_data(tmp_path_factory) -> TransferData:
     source_free = [sim("SRC-1", "free_motion", 2.0, 90, "b")]
     target = [sim("TGT-3", "free_motion", 2.0, 150, "u0"), sim("TGT-3", "free_motion", 0.0, 150, "u1")]
     baseline = root / "baseline"
-    train_detector("mnn", "ver4", source + source_free, out_dir=baseline, max_epochs=6, seed=0, num_threads=1)
+    train_detector("mnn", "ver4", source + source_free, out_dir=baseline, max_epochs=40, seed=0, num_threads=1,
+                   batch_size=512)
     from pipelines.data.recording import read_recording
 
     return TransferData(baseline, source, target, [read_recording(p) for p in target])
