@@ -79,3 +79,65 @@ def _make_command(name: str, summary: str) -> Callable[..., None]:
 for _name, _spec in EXPERIMENTS.items():
     experiment_app.command(_name)(_make_command(_name, f"Table {_spec.paper_table}: {_spec.title}."))
 experiment_app.command("all")(_make_command("all", "Every table above, sharing data and trained models."))
+
+
+def transfer_command_line(parts: list[str], data: Path, target_train: Path | None, baseline: Path | None, out: Path,
+                          seeds: int, baseline_epochs: int, finetune_epochs: int, lr: float,
+                          holdout_minutes: float, select_minutes: float) -> str:
+    """Return the canonical `fleet experiment transfer` command line (recorded in transfer.md)."""
+    words = ["fleet experiment transfer", *(f"--part {p}" for p in parts), f"--data {data}"]
+    words += [f"--target-train {target_train}"] if target_train else []
+    words += [f"--baseline {baseline}"] if baseline else []
+    words += [f"--out {out} --seeds {seeds} --baseline-epochs {baseline_epochs} --finetune-epochs {finetune_epochs}"]
+    words += [f"--lr {lr:g}"] if lr != 2e-4 else []
+    if (holdout_minutes, select_minutes) != (15.0, 10.0):
+        words.append(f"--holdout-minutes {holdout_minutes:g} --select-minutes {select_minutes:g}")
+    return " ".join(words)
+
+
+@experiment_app.command("transfer")
+def transfer(
+    part: list[str] = typer.Option(["all"], "--part", help="table6, fig9, fig10, table7 or all (repeatable)"),
+    data: Path = typer.Option(Path("data/transfer"), "--data", help="transfer fleet folder (fleet sim fleet)"),
+    target_train: Path | None = typer.Option(None, "--target-train",
+                                             help="the target's own training data (Table VII reference model)"),
+    baseline: Path | None = typer.Option(None, "--baseline", help="fine-tuning baseline (default: trained here)"),
+    out: Path = typer.Option(Path("docs/experiments"), "--out", help="folder for transfer.md / transfer.json"),
+    work: Path = typer.Option(Path("runs/transfer"), "--work", help="cache of models, scores and jobs"),
+    seeds: int = typer.Option(1, "--seeds", help="networks per line (the paper averages 3)"),
+    baseline_epochs: int = typer.Option(15, "--baseline-epochs", help="epochs of every trained baseline"),
+    finetune_epochs: int = typer.Option(20, "--finetune-epochs", help="fine-tuning epochs"),
+    lr: float = typer.Option(2e-4, "--lr", help="fine-tuning learning rate"),
+    holdout_minutes: float = typer.Option(15.0, "--holdout-minutes", help="job: upload minutes held out"),
+    select_minutes: float = typer.Option(10.0, "--select-minutes", help="job: selection/calibration minutes"),
+    jobs: int = typer.Option(1, "--jobs", help="processes training baselines at once"),
+    render_only: bool = typer.Option(False, "--render-only", help="only re-render transfer.md from transfer.json"),
+) -> None:
+    """Reference/003 §V on twin units: Table VI, Fig. 9, Fig. 10, Table VII, next to the paper's numbers."""
+    from pipelines.experiments.transfer import TransferError, TransferSettings, rerender, run_transfer
+    from pipelines.experiments.transfer_data import TransferDataError
+    from pipelines.train.job import FinetuneJobError
+    from pipelines.train.mixture import MixtureError
+
+    console = Console()
+    started = time.perf_counter()
+    command = transfer_command_line(part, data, target_train, baseline, out, seeds, baseline_epochs, finetune_epochs,
+                                    lr, holdout_minutes, select_minutes)
+    settings = TransferSettings(data=data, out_dir=out, work_dir=work, target_train=target_train, baseline=baseline,
+                                seeds=seeds, baseline_epochs=baseline_epochs, finetune_epochs=finetune_epochs, lr=lr,
+                                holdout_minutes=holdout_minutes, select_minutes=select_minutes, jobs=jobs,
+                                command=command)
+
+    def log(message: str) -> None:
+        console.print(f"[dim]{time.perf_counter() - started:7.1f} s[/] {message}", highlight=False)
+
+    try:
+        if render_only:
+            console.print(f"wrote [bold]{rerender(out)}[/] from {out / 'transfer.json'}")
+            return
+        md, js = run_transfer(part, settings, log)
+    except (TransferError, TransferDataError, FinetuneJobError, MixtureError, ExperimentTrainingError,
+            RecordingError, DetectorError, SimConfigError) as exc:
+        Console(stderr=True).print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+        raise typer.Exit(code=2) from None
+    console.print(f"wrote [bold]{md}[/] and [bold]{js}[/]")
