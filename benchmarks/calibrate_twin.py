@@ -290,7 +290,7 @@ days (other start warmth, other noise):
 
 Median over the calibration runs above: {speed:.1f} µs per simulated 1 kHz step including the
 observer and writing nothing ({rt:.0f}× real time per core; budget ≥ 50×), with a load average of
-{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs while it ran (other work on the machine slows it:
+{load:.1f} on {cpus} CPUs when it finished (other work on the machine slows it:
 `benchmarks/bench_sim.py` on a quiet machine breaks it down; see docs/benchmarks.md).
 
 ## Where the twin still differs, and why
@@ -348,6 +348,8 @@ def render(sections: dict[str, str], minutes: float, speed_us: float, shas: dict
         unit_minutes=min(minutes, 2.0),
         speed=speed_us,
         rt=1e3 / speed_us,
+        load=os.getloadavg()[0],
+        cpus=os.cpu_count(),
         differences=DIFFERENCES.strip().format(**shas),
         **sections,
     )
