@@ -6,7 +6,6 @@ Exit codes: 0 accepted (model.onnx written), 1 rejected by the gates (verdict wr
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import typer
@@ -14,6 +13,7 @@ from rich.console import Console
 from rich.table import Table
 
 from pipelines.acceptance.gates import GateFileError
+from pipelines.atomic import write_json_atomic
 from pipelines.data.recording import RecordingError
 from pipelines.models import DetectorError
 from pipelines.train.job import FinetuneJobError, FinetuneJobSpec, FinetuneResult, manifest_extra, run_finetune_job
@@ -58,7 +58,7 @@ def finetune_cmd(
     except (FinetuneJobError, MixtureError, RecordingError, DetectorError, GateFileError) as exc:
         err.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
         raise typer.Exit(code=2) from None
-    (out / "manifest_extra.json").write_text(json.dumps(manifest_extra(result, spec), indent=2))
+    write_json_atomic(out / "manifest_extra.json", manifest_extra(result, spec))
     _print(result)
     raise typer.Exit(code=0 if result.accepted else 1)
 
