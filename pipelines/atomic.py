@@ -20,11 +20,18 @@ def atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:
             write(fh)
             fh.flush()
             os.fsync(fh.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp makes 0600; these are ordinary data files
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def write_text_atomic(path: str | Path, text: str) -> Path:
+    """Write UTF-8 text atomically."""
+    data = text.encode()
+    return atomic_write(path, lambda fh: fh.write(data))
 
 
 def write_json_atomic(path: str | Path, payload: Any, *, indent: int = 2, sort_keys: bool = True) -> Path:

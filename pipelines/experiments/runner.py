@@ -9,15 +9,14 @@ writes ``<out>/<experiment>.md`` (twin and paper side by side) and ``<out>/<expe
 from __future__ import annotations
 
 import datetime as _dt
-import os
 import subprocess
-import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from pipelines.atomic import write_text_atomic
 from pipelines.experiments import amount, existing, fp_handling, inputs, structure, thresholds
 from pipelines.experiments.datasets import TwinDataset, build_dataset
 from pipelines.experiments.paper import table
@@ -117,26 +116,12 @@ def evaluate_experiment(spec: ExperimentSpec, test: TestSet, seeds: int,
                             variants=variants)
 
 
-def _write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write_outputs(result: ExperimentResult, spec: ExperimentSpec, out_dir: Path) -> tuple[Path, Path]:
     """Write `<experiment>.md` (the table beside the paper's) and `<experiment>.json` atomically."""
     md = Path(out_dir) / f"{spec.name}.md"
     js = Path(out_dir) / f"{spec.name}.json"
-    _write_text(js, result.model_dump_json(indent=1) + "\n")
-    _write_text(md, render_markdown(result, spec, table(spec.paper_table)))
+    write_text_atomic(js, result.model_dump_json(indent=1) + "\n")
+    write_text_atomic(md, render_markdown(result, spec, table(spec.paper_table)))
     return md, js
 
 

@@ -9,8 +9,6 @@ recordings alone (FPn per hour), as the paper's collision and free-motion tests.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from itertools import combinations
@@ -18,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pipelines.atomic import atomic_write
 from pipelines.data.recording import read_recording
 from pipelines.evaluate import DetectionReport, RecordingScores, evaluate_many
 from pipelines.experiments.datasets import DatasetFile, ExperimentDataError, TwinDataset
@@ -45,18 +44,9 @@ class TestSet:
         return [np.load(p, mmap_mode="r") for p in self.score_paths[key]]
 
 
-def _save_npy(path: Path, array: np.ndarray) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.save(fh, np.asarray(array, dtype=np.float32))
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+def save_npy_atomic(path: Path, array: np.ndarray) -> None:
+    """Cache scores as float32 .npy, atomically."""
+    atomic_write(path, lambda fh: np.save(fh, np.asarray(array, dtype=np.float32)))
 
 
 def score_path(model_dir: Path, file: DatasetFile) -> Path:
@@ -78,7 +68,7 @@ def score_test_set(dataset: TwinDataset, model_dirs: dict[ModelKey, Path]) -> Te
                 continue
             if key not in loaded:
                 loaded[key] = load_detector(directory)
-            _save_npy(path, loaded[key].score(recording))
+            save_npy_atomic(path, loaded[key].score(recording))
     paths = {key: tuple(score_path(d, f) for f in dataset.test) for key, d in model_dirs.items()}
     return TestSet(dataset.test, tuple(labels), tuple(segments), paths)
 

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from pipelines.atomic import write_text_atomic
 from pipelines.experiments.runner import git_commit
 from pipelines.experiments.spec import CF_MS, GRACE_MS, THRESHOLD, ModelSpec
 from pipelines.experiments.training import TrainJob
@@ -53,7 +54,6 @@ from pipelines.experiments.transfer_runs import (
     FinetuneRequest,
     JobRequest,
     _digest,
-    _write_text,
     cached_scores,
     mixture_inputs,
     model_key,
@@ -340,8 +340,8 @@ def _previous(path: Path, log: Log) -> TransferResult:
 def write_transfer(result: TransferResult, out_dir: Path) -> tuple[Path, Path]:
     """Write transfer.json and transfer.md (rendered from it) atomically; return both paths."""
     md, js = Path(out_dir) / "transfer.md", Path(out_dir) / "transfer.json"
-    _write_text(js, result.model_dump_json(indent=1) + "\n")
-    _write_text(md, render_transfer(result))
+    write_text_atomic(js, result.model_dump_json(indent=1) + "\n")
+    write_text_atomic(md, render_transfer(result))
     return md, js
 
 
@@ -355,7 +355,7 @@ def rerender(out_dir: Path) -> Path:
     except ValueError as exc:
         raise TransferError(f"{path}: not a transfer result ({str(exc).splitlines()[0]})") from None
     md = Path(out_dir) / "transfer.md"
-    _write_text(md, render_transfer(result))
+    write_text_atomic(md, render_transfer(result))
     return md
 
 

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from pipelines.atomic import write_text_atomic
 from pipelines.data.recording import read_recording
 from pipelines.experiments.spec import THRESHOLD
 from pipelines.experiments.training import TrainJob, run_train_job
@@ -44,21 +45,6 @@ Log = Callable[[str], None]
 
 def _digest(payload: Any) -> str:
     return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:16]
-
-
-def _write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o644)  # a document, readable like any file the checkout holds
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def model_key(model_dir: Path) -> str:
@@ -196,7 +182,7 @@ def run_finetune(request: FinetuneRequest, folder: Path, baseline: NeuralDetecto
                           model=str(folder / "detector"),
                           points=[CurvePoint(epoch=0, evaluated=direct)]
                           + [CurvePoint(epoch=e, evaluated=probed[e]) for e in sorted(probed)])
-        _write_text(tmp / RUN_FILE, run.model_dump_json(indent=1))
+        write_text_atomic(tmp / RUN_FILE, run.model_dump_json(indent=1))
         shutil.rmtree(folder, ignore_errors=True)
         os.replace(tmp, folder)
     finally:
@@ -243,7 +229,7 @@ def run_job(request: JobRequest, folder: Path, baseline_dir: Path, upload: Seque
                  failed_checks=[f"{c.name}: {c.reason}" for c in result.verdict.checks if not c.passed],
                  tries=[t.model_dump() for t in result.tries], split_minutes=job["split_minutes"]["target"],
                  seed=request.seed, out=str(folder), fixed=fixed, calibrated=calibrated)
-    _write_text(summary, run.model_dump_json(indent=1))
+    write_text_atomic(summary, run.model_dump_json(indent=1))
     log(f"job {request.label}: r_col {run.collision_ratio:g}, threshold {run.threshold:g}, "
         f"{'accepted' if run.accepted else 'rejected'}")
     return run
