@@ -9,13 +9,13 @@ whose verdict did not pass.
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from pipelines.evaluate import DetectionReport
+from pipelines.typed_files import first_error, read_toml
 
 GATE_SCHEMA_VERSION = 1
 SUPPORTED_GATE_VERSIONS = frozenset({GATE_SCHEMA_VERSION})
@@ -77,17 +77,12 @@ class GateFile(BaseModel):
 def load_gates(path: str | Path | None = None) -> GateFile:
     """Read and validate a gate file (the packaged default when `path` is None)."""
     path = Path(path) if path is not None else DEFAULT_GATES_FILE
-    try:
-        raw = tomllib.loads(path.read_text())
-    except FileNotFoundError as exc:
-        raise GateFileError(f"{path}: no such gate file") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise GateFileError(f"{path}: not valid TOML ({exc})") from exc
+    raw = read_toml(path, "gate file", GateFileError)
     try:
         return GateFile.model_validate(raw)
     except ValidationError as exc:
-        err = exc.errors()[0]
-        raise GateFileError(f"{path}: {'.'.join(map(str, err['loc']))}: {err['msg']}") from exc
+        where, msg = first_error(exc)
+        raise GateFileError(f"{path}: {where}: {msg}") from exc
 
 
 class GateCheck(BaseModel):

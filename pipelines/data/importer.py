@@ -34,6 +34,7 @@ from pipelines.data.recording import (
 )
 from pipelines.dynamics.observer import DEFAULT_GAIN, momentum_observer, observer_gain
 from pipelines.dynamics.robot import Tool, load_robot
+from pipelines.typed_files import first_error
 
 MAP_FORMAT_VERSION = 1
 TIME_SCALE_S = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
@@ -172,9 +173,8 @@ def load_import_map(path: str | Path) -> ImportMap:
     try:
         return ImportMap.model_validate(raw)
     except ValidationError as exc:
-        err = exc.errors()[0]
-        where = ".".join(map(str, err["loc"])) or "map"
-        raise ImportMapError(f"{path}: {where}: {err['msg']}") from None
+        where, msg = first_error(exc, "map")
+        raise ImportMapError(f"{path}: {where}: {msg}") from None
 
 
 def read_log_table(path: str | Path) -> pa.Table:

@@ -21,6 +21,7 @@ import pyarrow.parquet as pq
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from pipelines.atomic import atomic_write
+from pipelines.typed_files import first_error
 
 SCHEMA_VERSION = 1
 SUPPORTED_SCHEMA_VERSIONS = frozenset({1})
@@ -179,8 +180,7 @@ def _parse_header(metadata: dict[bytes, bytes] | None, path: Path) -> RecordingH
 
 def _first_error(exc: Exception) -> str:
     if isinstance(exc, ValidationError):
-        err = exc.errors()[0]
-        return f"{'.'.join(map(str, err['loc'])) or 'header'}: {err['msg']}"
+        return ": ".join(first_error(exc, "header"))
     return str(exc)
 
 

@@ -8,6 +8,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from rich.table import Table
 
 from pipelines.evaluate.errors import EvaluationInputError
+from pipelines.typed_files import first_error
 
 __all__ = ["REPORT_SCHEMA_VERSION", "DelayStats", "DetectionReport", "SampleMetrics", "render_report"]
 
@@ -82,10 +83,8 @@ class DetectionReport(_Frozen):
         try:
             return cls.model_validate_json(text)
         except ValidationError as exc:
-            first = exc.errors()[0]
-            where = ".".join(str(part) for part in first["loc"])
-            raise EvaluationInputError(f"not a DetectionReport v{REPORT_SCHEMA_VERSION}: {where}: "
-                                       f"{first['msg']}") from None
+            where, msg = first_error(exc)
+            raise EvaluationInputError(f"not a DetectionReport v{REPORT_SCHEMA_VERSION}: {where}: {msg}") from None
 
 
 def _fmt(value: float | int | None, digits: int = 3) -> str:

@@ -15,6 +15,8 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from pipelines.typed_files import first_error
+
 Joint6 = tuple[float, float, float, float, float, float]
 Range = tuple[float, float]
 
@@ -162,8 +164,8 @@ class TwinConfig(_Section):
         try:
             return TwinConfig.model_validate(merged)
         except ValidationError as exc:
-            err = exc.errors()[0]
-            raise SimConfigError(f"twin config {'.'.join(map(str, err['loc']))}: {err['msg']}") from exc
+            where, msg = first_error(exc)
+            raise SimConfigError(f"twin config {where}: {msg}") from exc
 
 
 def _deep_merge(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:

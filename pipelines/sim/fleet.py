@@ -13,7 +13,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import tomllib
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
@@ -30,6 +29,7 @@ from pipelines.sim.config import SimConfigError, TwinConfig, twin_config
 from pipelines.sim.runner import Session, simulate_to_file
 from pipelines.sim.scenarios import SCENARIOS
 from pipelines.sim.unit import draw_unit
+from pipelines.typed_files import first_error, read_toml
 
 MANIFEST_NAME = "manifest.json"
 MANIFEST_SCHEMA = "cobot_fleet.sim_manifest"
@@ -92,18 +92,13 @@ class FleetConfig(_Strict):
 def load_fleet_config(path: str | Path) -> FleetConfig:
     """Read a fleet TOML file; raise SimConfigError naming the file and the first problem."""
     path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except FileNotFoundError as exc:
-        raise SimConfigError(f"{path}: no such fleet config") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise SimConfigError(f"{path}: not valid TOML ({exc})") from exc
+    raw = read_toml(path, "fleet config", SimConfigError)
     try:
         config = FleetConfig.model_validate(raw)
         config.twin_config()
     except ValidationError as exc:
-        err = exc.errors()[0]
-        raise SimConfigError(f"{path}: {'.'.join(map(str, err['loc'])) or 'fleet'}: {err['msg']}") from exc
+        where, msg = first_error(exc, "fleet")
+        raise SimConfigError(f"{path}: {where}: {msg}") from exc
     except SimConfigError as exc:
         raise SimConfigError(f"{path}: {exc}") from exc
     return config

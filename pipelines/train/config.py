@@ -11,6 +11,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from pipelines.typed_files import first_error
+
 PRESETS: dict[str, dict[str, Any]] = {
     "fast": {"batch_size": 4096, "lr": 1e-3, "max_epochs": 40, "schedule": "cosine"},
     "paper": {"batch_size": 1000, "lr": 1e-5, "max_epochs": 500, "schedule": "constant"},
@@ -50,6 +52,5 @@ def resolve_config(preset: str = "fast", **overrides: Any) -> TrainConfig:
     try:
         return TrainConfig(**values)
     except ValidationError as exc:
-        err = exc.errors()[0]
-        where = ".".join(map(str, err["loc"])) or "config"
-        raise TrainConfigError(f"invalid training option {where}: {err['msg']}") from None
+        where, msg = first_error(exc, "config")
+        raise TrainConfigError(f"invalid training option {where}: {msg}") from None

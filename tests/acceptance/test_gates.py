@@ -83,6 +83,9 @@ def test_gate_file_errors_are_specific(tmp_path: Path):
     bad.write_text("this is = = not toml")
     with pytest.raises(GateFileError, match="not valid TOML"):
         load_gates(bad)
+    bad.write_bytes(b"\xff\xfe not utf-8")
+    with pytest.raises(GateFileError, match="not valid TOML"):
+        load_gates(bad)
     with pytest.raises(GateFileError, match="no such gate file"):
         load_gates(tmp_path / "missing.toml")
     assert text["detection"]["df_rate_upper95_max"] == 0.05
