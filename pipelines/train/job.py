@@ -20,7 +20,7 @@ from pipelines.acceptance.gates import GateFile, GateVerdict, check_gates, load_
 from pipelines.atomic import write_json_atomic
 from pipelines.data.recording import Recording, content_hash, read_recording
 from pipelines.evaluate import DetectionReport, evaluate_many
-from pipelines.evaluate.scoring import evaluate_detectors
+from pipelines.evaluate.scoring import evaluate_detectors, score_recordings
 from pipelines.export import export_detector, load_onnx_detector, score_recording_onnx
 from pipelines.models.base import load_detector
 from pipelines.models.neural import NeuralDetector
@@ -206,8 +206,6 @@ def _choose(tries: list[Try], limit: float) -> int:
 def calibrate_threshold(detector: NeuralDetector, recordings: list[Recording], gates: GateFile,
                         fpn_target_per_hour: float) -> float:
     """Return the lowest candidate threshold whose FPn/h (with CF) on `recordings` meets the target."""
-    from pipelines.evaluate.scoring import score_recordings
-
     parts = score_recordings([detector], recordings)
     for threshold in THRESHOLD_CANDIDATES:
         if threshold < gates.threshold:
