@@ -22,6 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from pipelines.data.recording import Recording, write_recording
+from pipelines.evaluate.events import runs_of
+from pipelines.models.mob import MOBConfig, MOBFrictionDetector
 from pipelines.sim import Session, TwinConfig, simulate, twin_config
 from pipelines.sim.runner import shared_folder
 from pipelines.sim.statistics import unit_to_unit_ratio
@@ -135,6 +137,62 @@ def collision_section(recs: list[Recording]) -> str:
     )
 
 
+def event_peaks(free: Recording, collision: Recording, tolerance_samples: int = 0) -> tuple[np.ndarray, ...]:
+    """Per collision event: peak |τ_MOB − friction fit| on joints 1–3 (Nm), ms to 5 σ (−1 never), length (s).
+
+    The friction fit is the MOB + friction detector's (pipelines.models.mob) fitted on `free`; σ is the
+    spread of its residual on `free`. `tolerance_samples` opens each window early (real labels lead).
+    """
+    detector = MOBFrictionDetector(MOBConfig(policy="ksigma"))
+    detector.fit([free])
+    excess = np.abs(detector.external_torque(collision))[:, :3]
+    sigma = np.abs(detector.external_torque(free))[:, :3].std(axis=0)
+    runs = runs_of(collision.collision, collision.segment_start)
+    peaks, to_5sigma, lengths = [], [], []
+    for start, stop in zip(runs.start, runs.stop, strict=True):
+        peaks.append(excess[max(0, start - tolerance_samples): stop + 5].max())
+        above = np.flatnonzero((excess[start: stop + 5] / sigma).max(axis=1) > 5.0)
+        to_5sigma.append(above[0] * 1e3 / collision.header.rate_hz if len(above) else -1.0)
+        lengths.append((stop - start) / collision.header.rate_hz)
+    return np.array(peaks), np.array(to_5sigma), np.array(lengths)
+
+
+def event_row(name: str, peaks: np.ndarray, to_5sigma: np.ndarray) -> str:
+    """One markdown row: count, min and percentiles of the peaks, share below 15 Nm, median ms to 5 σ."""
+    pct = " / ".join(f"{x:.0f}" for x in np.percentile(peaks, [10, 25, 50, 75]))
+    seen = to_5sigma[to_5sigma >= 0]
+    median_ms = f"{np.median(seen):.0f}" if len(seen) else "–"
+    return (f"| {name} | {len(peaks)} | {peaks.min():.0f} | {pct} | {100 * np.mean(peaks < 15):.0f} % | "
+            f"{100 * np.mean(to_5sigma < 0):.0f} % | {median_ms} |")
+
+
+def event_section(real: tuple[Recording, Recording] | None, twins: dict[str, list[tuple[Recording, ...]]]) -> str:
+    """Markdown table of per-event collision strength: the real sample beside twin pushes and impacts."""
+    lines = ["| recordings | events | min | p10 / p25 / p50 / p75 | below 15 Nm | never 5 σ | median ms to 5 σ |",
+             "|---|---|---|---|---|---|---|"]
+    if real is not None:
+        peaks, to_5sigma, _ = event_peaks(*real, tolerance_samples=20)
+        lines.append(event_row("**real M0609** (all pushes, 0.47–0.73 s)", peaks, to_5sigma))
+    for robot, pairs in twins.items():
+        parts = [event_peaks(free, coll) for free, coll in pairs]
+        peaks, to_5sigma, lengths = (np.concatenate(x) for x in zip(*parts, strict=True))
+        impact = lengths <= 0.06
+        lines.append(event_row(f"twin {robot} pushes", peaks[~impact], to_5sigma[~impact]))
+        lines.append(event_row(f"twin {robot} impacts (≤ 60 ms)", peaks[impact], to_5sigma[impact]))
+    return "\n".join(lines)
+
+
+def real_sample(folder: Path) -> tuple[Recording, Recording] | None:
+    """Import the shared M0609 logs (free, collision) with the project's importer; None when absent."""
+    from real_m0609 import import_both, sample_dir
+
+    sample = sample_dir()
+    if sample is None:
+        return None
+    recs, _, _ = import_both(sample, folder)
+    return recs["random_free_log7"], recs["random_collision_log4"]
+
+
 def unit_statistic(config: TwinConfig, minutes: float) -> str:
     def run(serial: str, session: str, program: str | None):
         return simulate(
@@ -221,6 +279,10 @@ def parameter_table(configs: dict[str, TwinConfig]) -> str:
             f"{c.collisions.impact_force_n}, {c.collisions.horizontal_fraction:g}"
         ),
     )
+    row(
+        "push rise (s), minimum lever (Nm per N)",
+        lambda c: f"{c.collisions.push_rise_s}, {c.collisions.min_lever_m:g}",
+    )
     row("config sha256", lambda c: f"`{c.sha256()[:12]}`")
     return "\n".join(lines)
 
@@ -269,6 +331,13 @@ ABA on the unit's true model, semi-implicit in the friction (dt·∂f/∂q̇ add
 {ur5}
 
 ## Collisions
+
+Per event: the peak of \\|τ_MOB − friction fit\\| on joints 1–3 (Nm), the friction fit and its σ being
+the MOB + friction detector's fitted on the same unit's free motion, all at 100 Hz; "never 5 σ"
+counts events whose excess never passes 5 σ of the free-motion residual on any of joints 1–3. The
+real sample's windows open 200 ms early because its switch labels lead the torque.
+
+{events}
 
 M0609 twin, {minutes:g} min collision session per unit:
 
@@ -324,13 +393,19 @@ Written for the M0609 config `{m0609_sha}` and the UR5 config `{ur5_sha}`; re-re
   against 4.0–5.6 Nm) and at the low end on joint 1: it comes from the unit's mass, centre-of-mass
   and k_t errors, ripple, Stribeck and load dependence, while the real arm adds effects the twin
   lacks (elasticity, cable forces, gravity-dependent friction beyond a linear load term).
-- **Collisions**: strength and direction are a designed mixture (35–220 N pushes, 60–400 N impacts,
-  85 % of pushes from a horizontal direction, links 2–6 equally likely) tuned so that the p95
-  residual in collisions on joints 1–3 is the real arm's tens of Nm, which it is; joint 4 sees less
-  than the real arm and joints 5–6 more, because the twin hits the short wrist links as often as the
-  long ones. The real sample has only 18 collisions, all pushes of 0.5–0.7 s, so its p95 is a noisy
-  target; the twin's sessions also hold 10–50 ms impacts that the 20 /s observer attenuates and
-  weak pushes, so detection is harder than on the sample, as in the paper's diverse data.
+- **Collisions**: strength and direction are a designed mixture (M0609: 60–180 N pushes rising in
+  20–80 ms, 150–500 N impacts; UR5: 45–150 N and 100–350 N; 85 % of pushes from a horizontal
+  direction, links 2–6 equally likely, a contact that moves no joint by at least 0.15 Nm per N drawn
+  again) calibrated on the per-event table above: the twin M0609's pushes have the real sample's
+  per-event peaks (the real 18 are all pushes) and the p95 residual in collisions on joints 1–3 is
+  the real arm's tens of Nm. Before this calibration (commit `65c00da`: 35–220 N pushes with fixed
+  150 ms ramps, 60–400 N impacts, no lever check) the same per-event code gave p10/p50 of 10/27 Nm
+  on a 3-min twin M0609 session against the real 28/41 Nm, 22 % of events below 15 Nm against the
+  real 6 %, and 6 % never above 5 σ: a share of contacts ran along the joint axes (on the upper arm
+  next to the shoulder, 0.06 m median lever) and no joint-torque detector could see them. Joint 4
+  sees less than the real arm and joints 5–6 more, because the twin hits the short wrist links as
+  often as the long ones. The sample has only 18 collisions, so it is a coarse target; the twin's
+  sessions also hold 10–50 ms impacts that the 20 /s observer attenuates, which the sample lacks.
 - **UR5**: no real UR5 data here. Its friction is the M0609's scaled to its smaller drives and its
   gains are softer, so its tracking errors fall in the paper's range (about 2–4 mrad, 2–3.5 mrad/s;
   the paper reports 1.4–3.5 mrad and 2.9–5.1 mrad/s), not in the M0609 sample's.
@@ -366,14 +441,15 @@ def main() -> None:
     speeds: list[float] = []
     sections: dict[str, str] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        figures, recs, verbatim = {}, {}, ""
+        figures, recs, pairs, verbatim = {}, {}, {}, ""
         for robot, serials in (("m0609", ("M-1", "M-2", "M-3")), ("ur5", ("U-1", "U-2"))):
-            figures[robot], recs[robot] = {}, []
+            figures[robot], recs[robot], pairs[robot] = {}, [], []
             for serial in serials:
                 paths, made, us_per_step = simulate_unit(configs[robot], serial, args.minutes, Path(tmp))
                 speeds.append(us_per_step)
                 figures[robot][serial] = twin_figures(tool, *paths)
                 recs[robot] += [made[1]]
+                pairs[robot].append((decimated(made[0]), decimated(made[1])))
                 if serial == "M-1":
                     verbatim = subprocess.run(
                         [sys.executable, str(tool_path), *map(str, paths)],
@@ -385,6 +461,7 @@ def main() -> None:
         sections["m0609"] = figures_table(tool, figures["m0609"], real=True)
         sections["ur5"] = figures_table(tool, figures["ur5"], real=True)
         sections["verbatim"] = verbatim.strip()
+        sections["events"] = event_section(real_sample(Path(tmp)), pairs)
     sections["collisions_m0609"] = collision_section(recs["m0609"])
     sections["collisions_ur5"] = collision_section(recs["ur5"])
     sections["unit"] = unit_statistic(configs["ur5"], min(args.minutes, 2.0))

@@ -2,7 +2,7 @@
 
 Each event pushes *into* the link (the inward surface normal tilted within a cone) at a point on a
 cylinder of radius r around the segment from the link's joint to the next joint. Short hard
-impacts (10–50 ms, half-sine) and pushes (up to 2 s, raised-cosine ramps with a slow wobble) of
+impacts (10–50 ms, half-sine) and pushes (up to 2 s, raised-cosine rise and fall of tens of ms, a slow wobble) of
 strong and weak peak force happen whenever the schedule says, whether the arm moves or stands.
 The force is fixed in the link frame, so the joint torque is τ_ext = J_localᵀ [F; p × F]. The label
 is the collision tool's switch: closed while |F| exceeds a few newtons.
@@ -10,8 +10,8 @@ is the collision tool's switch: closed while |F| exceeds a few newtons.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 import pinocchio as pin
@@ -20,6 +20,17 @@ from pipelines.dynamics.robot import Tool, flange_placement
 from pipelines.sim.config import CollisionSection
 
 _MIN_LINK_M = 0.05
+_GEOMETRY_TRIES = 20
+
+
+class Pose(Protocol):
+    """The planned arm pose over time, as the event draw needs it (pipelines.sim.scenarios.PlannedPose)."""
+
+    def rotation(self, joint_id: int, t_s: float) -> np.ndarray:
+        """Return the world←link rotation of a link at time t_s."""
+
+    def joint_torque(self, joint_id: int, t_s: float, wrench_local: np.ndarray) -> np.ndarray:
+        """Return the joint torques of a wrench given in a link's frame at time t_s."""
 
 
 @dataclass(frozen=True)
@@ -49,6 +60,7 @@ class CollisionEvent:
     kind: str
     wobble_hz: float = 0.0
     wobble_phase: float = 0.0
+    rise_s: float = 0.15
 
     def unit_wrench(self) -> np.ndarray:
         """Return the wrench [f; p × f] of a 1 N force, in the link's local frame."""
@@ -145,12 +157,14 @@ def random_collision_events(
     duration_s: float,
     segments: list[LinkSegment],
     cfg: CollisionSection,
-    link_rotation: Callable[[int, float], np.ndarray] | None = None,
+    pose: Pose | None = None,
 ) -> list[CollisionEvent]:
     """Draw collision events over `duration_s` at about cfg.events_per_minute, never overlapping.
 
-    `link_rotation(joint_id, t_s)` (world←link at the planned pose) lets a share cfg.horizontal_fraction
-    of the contacts come horizontally, as from a person standing beside the arm.
+    With the planned `pose`, a share cfg.horizontal_fraction of the contacts come horizontally, as from
+    a person standing beside the arm, and a contact whose line of action passes so close to every joint
+    axis that it moves no joint (largest joint torque below cfg.min_lever_m Nm per N at the onset pose)
+    is drawn again: no joint-torque detector can see it, and real collision tests contain none.
     """
     weights = np.array([cfg.link_weights[s.joint_id - 2] for s in segments], dtype=float)
     weights /= weights.sum()
@@ -162,15 +176,35 @@ def random_collision_events(
         duration = rng.uniform(*(cfg.impact_s if impact else cfg.push_s))
         if t + duration >= duration_s:
             return events
-        segment = segments[rng.choice(len(segments), p=weights)]
-        horizontal = link_rotation is not None and rng.uniform() < cfg.horizontal_fraction
-        push_from = horizontal_push(rng, link_rotation(segment.joint_id, t)) if horizontal else None
-        point, direction = contact_geometry(rng, segment, cfg.link_radius_m, cfg.cone_deg, push_from)
+        segment, point, direction = _contact(rng, segments, weights, cfg, pose, t)
         force = _log_uniform(rng, cfg.impact_force_n if impact else cfg.push_force_n)
         kind = "impact" if impact else "push"
         wobble = (rng.uniform(0.3, 2.0), rng.uniform(0.0, 2.0 * np.pi))
-        events.append(CollisionEvent(t, duration, segment.joint_id, point, direction, force, kind, *wobble))
+        rise = rng.uniform(*cfg.push_rise_s)
+        events.append(CollisionEvent(t, duration, segment.joint_id, point, direction, force, kind, *wobble, rise))
         t += duration + rng.uniform(0.25, 1.75) * gap
+
+
+def _contact(
+    rng: np.random.Generator,
+    segments: list[LinkSegment],
+    weights: np.ndarray,
+    cfg: CollisionSection,
+    pose: Pose | None,
+    t_s: float,
+) -> tuple[LinkSegment, np.ndarray, np.ndarray]:
+    """Return a touched segment, point and direction whose joint torque reaches cfg.min_lever_m per N."""
+    for _ in range(_GEOMETRY_TRIES):
+        segment = segments[rng.choice(len(segments), p=weights)]
+        horizontal = pose is not None and rng.uniform() < cfg.horizontal_fraction
+        push_from = horizontal_push(rng, pose.rotation(segment.joint_id, t_s)) if horizontal else None
+        point, direction = contact_geometry(rng, segment, cfg.link_radius_m, cfg.cone_deg, push_from)
+        if pose is None or cfg.min_lever_m <= 0:
+            break
+        wrench = np.concatenate([direction, np.cross(point, direction)])
+        if np.max(np.abs(pose.joint_torque(segment.joint_id, t_s, wrench))) >= cfg.min_lever_m:
+            break
+    return segment, point, direction
 
 
 def probe_events(
@@ -191,7 +225,7 @@ def force_profile(event: CollisionEvent, t_s: np.ndarray) -> np.ndarray:
     tau = np.clip(t_s, 0.0, event.duration_s)
     if event.kind != "push":
         return event.peak_force_n * np.sin(np.pi * tau / event.duration_s)
-    ramp = min(0.15, event.duration_s / 3.0)
+    ramp = min(event.rise_s, event.duration_s / 3.0)
     up = 0.5 * (1.0 - np.cos(np.pi * np.minimum(tau, ramp) / ramp))
     down = 0.5 * (1.0 - np.cos(np.pi * np.minimum(event.duration_s - tau, ramp) / ramp))
     wobble = 1.0 + 0.15 * np.sin(2.0 * np.pi * event.wobble_hz * tau + event.wobble_phase)

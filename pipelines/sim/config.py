@@ -126,20 +126,32 @@ class CollisionSection(_Section):
     impact_fraction: float = Field(0.3, ge=0, le=1, description="share of short hard impacts")
     impact_s: Range = (0.01, 0.05)
     push_s: Range = (0.1, 2.0)
-    impact_force_n: Range = (60.0, 400.0)
-    push_force_n: Range = (35.0, 220.0)
+    push_rise_s: Range = Field((0.02, 0.08), description="raised-cosine rise (and fall) time of a push")
+    impact_force_n: Range = (150.0, 500.0)
+    push_force_n: Range = (60.0, 180.0)
     switch_threshold_n: float = Field(5.0, gt=0, description="the collision tool's switch closes above this")
     link_radius_m: float = Field(0.06, gt=0)
     link_weights: tuple[float, float, float, float, float] = Field(
         (1.0, 1.0, 1.0, 1.0, 1.0), description="relative chance of a hit on links 2..6"
     )
     cone_deg: float = Field(40.0, ge=0, le=80, description="direction spread around the inward normal")
+    min_lever_m: float = Field(
+        0.15, ge=0, description="redraw a contact whose largest joint torque is below this many Nm per N"
+    )
     horizontal_fraction: float = Field(
         0.85, ge=0, le=1, description="share of pushes from a world-horizontal direction"
     )
     probe_force_n: float = Field(150.0, gt=0, description="station probe: fixture impact peak force")
     probe_s: float = Field(0.03, gt=0)
     probe_period_s: float = Field(4.0, gt=0)
+
+    @model_validator(mode="after")
+    def _check(self) -> CollisionSection:
+        for name in ("impact_s", "push_s", "push_rise_s", "impact_force_n", "push_force_n"):
+            low, _ = _ordered(name, getattr(self, name))
+            if not low > 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        return self
 
 
 class TwinConfig(_Section):
@@ -197,7 +209,7 @@ _UR5 = dict(
         kd_nms_rad=(110.0, 110.0, 55.0, 26.0, 26.0, 22.0),
     ),
     trajectory=dict(acceleration_rad_s2=(1.5,) * 6),
-    collisions=dict(impact_force_n=(40.0, 300.0), push_force_n=(25.0, 150.0)),
+    collisions=dict(impact_force_n=(100.0, 350.0), push_force_n=(45.0, 150.0)),
 )
 
 _M0609 = dict(

@@ -115,16 +115,29 @@ def free_motion(ctx: ScenarioContext) -> ScenarioPlan:
     return ScenarioPlan(reference_trajectory(ctx), contact_schedule([], ctx.n, ctx.dt_s, 1.0))
 
 
-def planned_link_rotation(ctx: ScenarioContext, trajectory: Trajectory) -> Callable[[int, float], np.ndarray]:
-    """Return (joint_id, t_s) -> world←link rotation of the nominal arm at the reference pose q_d(t)."""
-    data = ctx.nominal.model.createData()
+@dataclass
+class PlannedPose:
+    """The nominal arm at the reference pose q_d(t): link orientations and joint torques of a link wrench."""
 
-    def rotation(joint_id: int, t_s: float) -> np.ndarray:
-        k = min(len(trajectory) - 1, int(round(t_s / ctx.dt_s)))
-        pin.forwardKinematics(ctx.nominal.model, data, trajectory.q[k])
-        return np.asarray(data.oMi[joint_id].rotation).copy()
+    model: pin.Model
+    trajectory: Trajectory
+    dt_s: float
 
-    return rotation
+    def __post_init__(self) -> None:
+        self._data = self.model.createData()
+
+    def _q(self, t_s: float) -> np.ndarray:
+        return self.trajectory.q[min(len(self.trajectory) - 1, int(round(t_s / self.dt_s)))]
+
+    def rotation(self, joint_id: int, t_s: float) -> np.ndarray:
+        """Return the world←link rotation of `joint_id`'s link at time t_s."""
+        pin.forwardKinematics(self.model, self._data, self._q(t_s))
+        return np.asarray(self._data.oMi[joint_id].rotation).copy()
+
+    def joint_torque(self, joint_id: int, t_s: float, wrench_local: np.ndarray) -> np.ndarray:
+        """Return τ = J_localᵀ w (Nm per unit of w) of a wrench in `joint_id`'s link frame at time t_s."""
+        jacobian = pin.computeJointJacobian(self.model, self._data, self._q(t_s), joint_id)
+        return np.asarray(jacobian).T @ wrench_local
 
 
 @SCENARIOS.add("collision_session", tags=("collision", "training", "test"))
@@ -132,9 +145,8 @@ def collision_session(ctx: ScenarioContext) -> ScenarioPlan:
     """Random motion with about 12 collisions a minute on links 2..6: impacts and pushes, labelled."""
     cfg = ctx.config.collisions
     trajectory = reference_trajectory(ctx)
-    events = random_collision_events(
-        ctx.collision_rng, ctx.n * ctx.dt_s, ctx.segments, cfg, planned_link_rotation(ctx, trajectory)
-    )
+    pose = PlannedPose(ctx.nominal.model, trajectory, ctx.dt_s)
+    events = random_collision_events(ctx.collision_rng, ctx.n * ctx.dt_s, ctx.segments, cfg, pose)
     return ScenarioPlan(trajectory, contact_schedule(events, ctx.n, ctx.dt_s, cfg.switch_threshold_n))
 
 

@@ -15,6 +15,8 @@ from pipelines.sim.collisions import (
     random_collision_events,
 )
 from pipelines.sim.runner import nominal_model
+from pipelines.sim.scenarios import PlannedPose
+from pipelines.sim.trajectory import Trajectory
 
 DT = 1e-3
 
@@ -25,13 +27,16 @@ def arm(ur5):
 
 
 @pytest.fixture(scope="module")
-def half_hour(ur5, arm):
+def pose(arm):
+    """The arm held still at a bent pose (links neither stretched nor folded) for the half hour."""
+    q = np.tile([0.3, -1.2, 1.4, -0.8, 1.2, 0.0], (1, 1))
+    return PlannedPose(arm.model, Trajectory(q, np.zeros_like(q), np.zeros_like(q), np.zeros(1, bool)), DT)
+
+
+@pytest.fixture(scope="module")
+def half_hour(ur5, arm, pose):
     events = random_collision_events(
-        np.random.default_rng(11),
-        1800.0,
-        link_segments(arm.model, arm.tool),
-        ur5.collisions,
-        lambda joint, t: np.eye(3),
+        np.random.default_rng(11), 1800.0, link_segments(arm.model, arm.tool), ur5.collisions, pose
     )
     return events, contact_schedule(events, 1_800_000, DT, ur5.collisions.switch_threshold_n)
 
@@ -74,6 +79,20 @@ def test_forces_push_into_the_link(arm, half_hour) -> None:
         radial = e.point_m - np.dot(e.point_m, axis) * axis
         assert np.dot(e.direction, radial) < 0
         assert np.linalg.norm(e.direction) == pytest.approx(1.0)
+
+
+def test_every_contact_moves_a_joint_by_the_minimum_lever(ur5, pose, half_hour) -> None:
+    events, _ = half_hour
+    levers = [np.max(np.abs(pose.joint_torque(e.joint_id, e.onset_s, e.unit_wrench()))) for e in events]
+    assert min(levers) >= ur5.collisions.min_lever_m
+
+
+def test_without_the_lever_rule_some_contacts_move_no_joint(ur5, arm, pose) -> None:
+    loose = ur5.collisions.model_copy(update={"min_lever_m": 0.0})
+    events = random_collision_events(np.random.default_rng(11), 1800.0, link_segments(arm.model, arm.tool), loose,
+                                     pose)
+    levers = [np.max(np.abs(pose.joint_torque(e.joint_id, e.onset_s, e.unit_wrench()))) for e in events]
+    assert min(levers) < ur5.collisions.min_lever_m
 
 
 def test_switch_label_is_the_force_above_threshold(ur5, half_hour) -> None:
