@@ -54,8 +54,13 @@ def parity_windows(recordings: Sequence[Recording], input_version: str, count: i
 
 def export_detector(detector: NeuralDetector, path: str | Path, recordings: Sequence[Recording], *,
                     model_version: str, threshold: float, cf_ms: float,
-                    training_data_sha256: Sequence[str], extra: Mapping[str, str] | None = None) -> Path:
-    """Export `detector` as a single-file ONNX artifact, parity-checked on windows from `recordings`."""
+                    training_data_sha256: Sequence[str], extra: Mapping[str, str] | None = None,
+                    builder: str = "auto") -> Path:
+    """Export `detector` as a single-file ONNX artifact, parity-checked on windows from `recordings`.
+
+    `builder` (see `EXPORT_BUILDERS`): "auto" writes the folded Gemm graph for MNN and FC and the
+    torch.onnx graph for CNN1D; either is checked against the torch `ScoringGraph`.
+    """
     detector.network.eval()
     graph = ScoringGraph(detector.network, *scaling_affine(detector))
     metadata = {
@@ -66,7 +71,7 @@ def export_detector(detector: NeuralDetector, path: str | Path, recordings: Sequ
         "training_data_sha256": json.dumps(sorted(training_data_sha256)), "detector": detector.type_name,
         **dict(extra or {}),
     }
-    return export_onnx(graph, metadata, path, parity_windows(recordings, detector.input_version))
+    return export_onnx(graph, metadata, path, parity_windows(recordings, detector.input_version), builder=builder)
 
 
 def score_recording_onnx(detector: OnnxDetector, recording: Recording, chunk: int = 65536) -> np.ndarray:

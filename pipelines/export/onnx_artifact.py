@@ -1,10 +1,18 @@
 """The model artifact: a single-file ONNX graph, raw feature window in, collision probability out.
 
 The graph holds the min–max scaling (x · scale + offset, so raw windows go in), the network with its
-joint modules as one batched operation, and the softmax; `metadata_props` say what the file is
-(model version, threshold, CF, input layout, feature version, training data hashes). Every export is
-checked for parity against torch on a few thousand windows before it becomes visible, and the loader
-refuses a file whose input shape or metadata does not match the contract.
+joint modules as one batched operation, and softmax(logits)[1]; `metadata_props` say what the file is
+(model version, threshold, CF, input layout, feature version, training data hashes, how the graph was
+built). Every export is checked for parity against the torch `ScoringGraph` (the reference) on a few
+thousand windows before it becomes visible, and the loader refuses a file whose input shape or
+metadata does not match the contract.
+
+Two graph builders (metadata `export_graph`):
+- "folded-gemm" (MNN and FC): the inference graph is written directly, scaling and BatchNorm folded
+  into the weights, each layer one Gemm on the flat [B, 6·W] window (the six joint modules as one
+  block-diagonal Gemm) and the two logits reduced to one, softmax(l)[1] = sigmoid(l1 − l0). For a
+  single window onnxruntime's cost is per node, so few nodes is what meets the latency budget.
+- "torch-dynamo" (every other network, e.g. CNN1D): `torch.onnx.export` of the `ScoringGraph`.
 """
 
 from __future__ import annotations
@@ -24,7 +32,10 @@ import numpy as np
 import onnx
 import onnxruntime as ort
 import torch
+from onnx import TensorProto, helper, numpy_helper
 from torch import nn
+
+from pipelines.models.nn import FC, MNN
 
 ARTIFACT_SCHEMA_VERSION = "1"
 INPUT_NAME = "window"
@@ -33,6 +44,12 @@ OUTPUT_NAME = "collision_probability"
 REQUIRED_METADATA = ("cobot_fleet.artifact_schema", "model_version", "threshold", "cf_ms", "input_layout",
                      "feature_version", "window_shape", "training_data_sha256", "detector")
 PARITY_TOLERANCE = 1e-5
+FOLDED_GRAPH = "folded-gemm"
+TORCH_GRAPH = "torch-dynamo"
+#: Builders `export_onnx` accepts: "auto" picks FOLDED_GRAPH for MNN and FC, TORCH_GRAPH otherwise.
+EXPORT_BUILDERS = ("auto", FOLDED_GRAPH, TORCH_GRAPH)
+#: ONNX opset of the folded graph (Flatten, Gemm, Relu, Sigmoid, Reshape: all stable since opset 14).
+FOLDED_OPSET = 17
 
 
 class OnnxArtifactError(ValueError):
@@ -55,18 +72,23 @@ class ScoringGraph(nn.Module):
 
 
 def export_onnx(graph: ScoringGraph, metadata: Mapping[str, str], path: str | Path,
-                parity_windows: np.ndarray) -> Path:
+                parity_windows: np.ndarray, builder: str = "auto") -> Path:
     """Export `graph` to a single-file ONNX at `path`, check torch parity, then publish atomically.
 
     `parity_windows` are raw windows [N, 6, W] (a few thousand, from real data); the export is refused
-    when max |p_onnx − p_torch| > 1e-5 on them. Metadata values must be strings.
+    when max |p_onnx − p_torch| > 1e-5 on them, whichever builder (EXPORT_BUILDERS) made the graph.
+    Metadata values must be strings.
     """
     graph = graph.eval()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    model = _to_onnx(graph, np.asarray(parity_windows, dtype=np.float32)[:2])
+    builder = _pick_builder(graph, builder)
+    if builder == FOLDED_GRAPH:
+        model = folded_model(graph)
+    else:
+        model = _torch_model(graph, np.asarray(parity_windows, dtype=np.float32)[:2])
     _set_metadata(model, {**metadata, "cobot_fleet.artifact_schema": ARTIFACT_SCHEMA_VERSION,
-                          "window_shape": json.dumps(list(parity_windows.shape[1:]))})
+                          "window_shape": json.dumps(list(parity_windows.shape[1:])), "export_graph": builder})
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
@@ -80,7 +102,18 @@ def export_onnx(graph: ScoringGraph, metadata: Mapping[str, str], path: str | Pa
     return path
 
 
-def _to_onnx(graph: ScoringGraph, example: np.ndarray) -> onnx.ModelProto:
+def _pick_builder(graph: ScoringGraph, builder: str) -> str:
+    if builder not in EXPORT_BUILDERS:
+        raise OnnxArtifactError(f"unknown export builder {builder!r}; known: {', '.join(EXPORT_BUILDERS)}")
+    foldable = isinstance(graph.network, MNN | FC)
+    if builder == FOLDED_GRAPH and not foldable:
+        raise OnnxArtifactError(f"the {FOLDED_GRAPH} builder handles MNN and FC, not {type(graph.network).__name__}")
+    if builder == "auto":
+        return FOLDED_GRAPH if foldable else TORCH_GRAPH
+    return builder
+
+
+def _torch_model(graph: ScoringGraph, example: np.ndarray) -> onnx.ModelProto:
     batch = torch.export.Dim("batch", min=1)
     logging.getLogger("torch.onnx").setLevel(logging.ERROR)
     quiet = contextlib.redirect_stdout(io.StringIO())
@@ -93,6 +126,85 @@ def _to_onnx(graph: ScoringGraph, example: np.ndarray) -> onnx.ModelProto:
         raise OnnxArtifactError("torch.onnx.export returned no program")
     model = program.model_proto
     onnx.checker.check_model(model)
+    return model
+
+
+@dataclass(frozen=True)
+class DenseLayer:
+    """One layer of the folded graph on flat activations: y = x · weightᵀ + bias, then ReLU if `relu`."""
+
+    weight: np.ndarray  # [out, in], float64
+    bias: np.ndarray  # [out], float64
+    relu: bool
+
+
+def folded_layers(graph: ScoringGraph) -> list[DenseLayer]:
+    """Return an MNN or FC `ScoringGraph` as dense layers from the flat raw window [B, 6·W] to one logit.
+
+    Each layer's BatchNorm (eval statistics) comes folded from `JointLinearBN.folded()`; the J joint
+    modules of a layer become one block-diagonal matrix, joint-major as [B, 6, W] flattens (joint j
+    reads columns j·W … j·W + W − 1 and writes rows j·out …); the min–max scaling is folded into the
+    first layer (W' = W · diag(scale), b' = b + W · offset); the last layer is the logit difference
+    l1 − l0, so that sigmoid of it is softmax(l)[1]. Folding is done in float64.
+    """
+    network = graph.network
+    if not isinstance(network, MNN | FC):
+        raise OnnxArtifactError(f"{type(network).__name__} has no folded graph (MNN and FC only)")
+    body = network.modules_net if isinstance(network, MNN) else network.body
+    with torch.no_grad():
+        layers = [_joint_layer(layer) for layer in [*body, *network.concat.hidden]]
+        weight = network.concat.logits.weight.double().numpy()[0]  # [2, hidden]
+        bias = network.concat.logits.bias.double().numpy()[0]
+        scale = graph.get_buffer("scale").double().numpy().reshape(-1)
+        offset = graph.get_buffer("offset").double().numpy().reshape(-1)
+    layers.append(DenseLayer((weight[1] - weight[0])[None], bias[1:] - bias[:1], relu=False))
+    first = layers[0]
+    if first.weight.shape[1] != scale.size:
+        raise OnnxArtifactError(f"first layer reads {first.weight.shape[1]} inputs, the scaling has {scale.size}")
+    layers[0] = DenseLayer(first.weight * scale, first.bias + first.weight @ offset, first.relu)
+    return layers
+
+
+def _joint_layer(layer: nn.Module) -> DenseLayer:
+    weight, bias = (t.double().numpy() for t in layer.folded())  # [J, out, in], [J, out]
+    joints, n_out, n_in = weight.shape
+    dense = np.zeros((joints * n_out, joints * n_in))
+    for j in range(joints):  # building the weights only: the graph has one Gemm for all joints
+        dense[j * n_out:(j + 1) * n_out, j * n_in:(j + 1) * n_in] = weight[j]
+    return DenseLayer(dense, bias.reshape(-1), bool(layer.relu))
+
+
+def folded_model(graph: ScoringGraph) -> onnx.ModelProto:
+    """Return the folded inference graph of an MNN or FC `ScoringGraph` (see `folded_layers`).
+
+    window [batch, 6, W] → Flatten → (Gemm → Relu) per hidden layer, one Gemm per layer for all six
+    joints → Gemm to the logit difference → Sigmoid → Reshape → collision_probability [batch].
+    """
+    layers = folded_layers(graph)
+    if layers[-1].weight.shape[0] != 1:
+        raise OnnxArtifactError("the folded graph must end in one logit-difference column")
+    nodes = [helper.make_node("Flatten", [INPUT_NAME], ["window_flat"], axis=1)]
+    initializers = [numpy_helper.from_array(np.array([-1], dtype=np.int64), "batch_shape")]
+    h = "window_flat"
+    for i, layer in enumerate(layers):
+        w, b = f"layer{i}.weight", f"layer{i}.bias"
+        initializers += [numpy_helper.from_array(layer.weight.astype(np.float32), w),
+                         numpy_helper.from_array(layer.bias.astype(np.float32), b)]
+        nodes.append(helper.make_node("Gemm", [h, w, b], [f"layer{i}"], transB=1))
+        h = f"layer{i}"
+        if layer.relu:
+            nodes.append(helper.make_node("Relu", [h], [f"layer{i}.relu"]))
+            h = f"layer{i}.relu"
+    nodes += [helper.make_node("Sigmoid", [h], ["probability_column"]),
+              helper.make_node("Reshape", ["probability_column", "batch_shape"], [OUTPUT_NAME])]
+    joints, width = graph.get_buffer("scale").shape
+    window = helper.make_tensor_value_info(INPUT_NAME, TensorProto.FLOAT, ["batch", int(joints), int(width)])
+    output = helper.make_tensor_value_info(OUTPUT_NAME, TensorProto.FLOAT, ["batch"])
+    opset = [helper.make_opsetid("", FOLDED_OPSET)]
+    model = helper.make_model(helper.make_graph(nodes, "scoring_graph", [window], [output], initializers),
+                              opset_imports=opset, ir_version=helper.find_min_ir_version_for(opset),
+                              producer_name="cobot_fleet.export")
+    onnx.checker.check_model(model, full_check=True)
     return model
 
 
@@ -168,6 +280,40 @@ class OnnxDetector:
             chunk = np.ascontiguousarray(windows[start:start + batch])
             out[start:start + len(chunk)] = self.session.run([OUTPUT_NAME], {INPUT_NAME: chunk})[0]
         return out
+
+    def window_scorer(self) -> WindowScorer:
+        """Return a scorer of one raw window per call (the unit's 1 kHz tick), on this session."""
+        return WindowScorer(self.session, self.window_shape)
+
+
+class WindowScorer:
+    """Score one raw window [6, W] per call through input and output buffers bound once (IO binding).
+
+    A call copies the window into the bound input buffer and runs the session: no feed dict, no output
+    allocation, no name lookups per call (what `session.run` redoes every time). A unit that builds its
+    window in place can write `window[0]` itself and call `score_bound()`. One scorer per thread.
+    """
+
+    def __init__(self, session: ort.InferenceSession, window_shape: tuple[int, int]) -> None:
+        self.window = np.zeros((1, *window_shape), dtype=np.float32)
+        self._shape = tuple(window_shape)
+        self._probability = np.zeros(1, dtype=np.float32)
+        self._session = session
+        self._binding = session.io_binding()
+        self._binding.bind_cpu_input(INPUT_NAME, self.window)
+        self._binding.bind_output(OUTPUT_NAME, "cpu", 0, np.float32, [1], self._probability.ctypes.data)
+
+    def __call__(self, window: np.ndarray) -> float:
+        """Return P(collision) of one raw window [6, W]."""
+        if window.shape != self._shape:
+            raise OnnxArtifactError(f"a window must be {list(self._shape)}, got {list(window.shape)}")
+        self.window[0] = window
+        return self.score_bound()
+
+    def score_bound(self) -> float:
+        """Return P(collision) of the window already written into `window[0]`."""
+        self._session.run_with_iobinding(self._binding)
+        return float(self._probability[0])
 
 
 def load_onnx_detector(path: str | Path, threads: int = 1) -> OnnxDetector:
