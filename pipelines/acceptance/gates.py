@@ -49,6 +49,9 @@ class EvidenceLimits(BaseModel):
     model_config = ConfigDict(extra="forbid")
     min_collisions: int = Field(ge=1)
     min_free_motion_minutes: float = Field(gt=0)
+    unseen_source_holdout: bool = Field(
+        default=True, description="held-out source collisions must not be in the baseline's training data"
+    )
 
 
 class GateFile(BaseModel):
@@ -142,12 +145,26 @@ def _at_least(name: str, value: float, limit: float, what: str) -> GateCheck:
                      reason=reason)
 
 
+def _unseen(seen: int | None, recordings: int) -> GateCheck:
+    passed = seen == 0
+    reason = None if passed else (
+        "cannot tell whether the baseline was trained on the held-out source collisions (no training data "
+        "hashes with the baseline)" if seen is None else
+        f"held-out source collisions come from {seen} of {recordings} recordings the baseline was trained on: "
+        "DD and DF would be measured on training data; pass a source collision pool the baseline never saw")
+    return GateCheck(name="evidence.source_holdout_unseen", measured=seen, bound=None, limit=0, comparison="<=",
+                     passed=passed, reason=reason)
+
+
 def check_gates(gates: GateFile, collisions: DetectionReport, free_motion_cf: DetectionReport,
-                free_motion_raw: DetectionReport | None = None) -> GateVerdict:
+                free_motion_raw: DetectionReport | None = None,
+                seen_by_baseline: int | None = None) -> GateVerdict:
     """Check held-out collision metrics and target free-motion false alarms against the gate file.
 
     `collisions` is evaluated on held-out collision recordings at the gate threshold and CF;
-    `free_motion_cf` / `free_motion_raw` on the target's held-out free motion with / without CF.
+    `free_motion_cf` / `free_motion_raw` on the target's held-out free motion with / without CF;
+    `seen_by_baseline` is how many of the held-out collision recordings the baseline was trained on
+    (None: unknown), checked when the gate file asks for an unseen source holdout.
     """
     det, fp, ev = gates.detection, gates.false_positives, gates.evidence
     dd = collisions.detection_delay_ms
@@ -163,6 +180,8 @@ def check_gates(gates: GateFile, collisions: DetectionReport, free_motion_cf: De
                  free_motion_cf.fpn_per_hour_upper95, fp.fpn_per_hour_upper95_max_cf,
                  f"false alarms with CF ({free_motion_cf.false_positives})", "/h"),
     ]
+    if ev.unseen_source_holdout:
+        checks.insert(2, _unseen(seen_by_baseline, collisions.recordings))
     if fp.fpn_per_hour_upper95_max_raw is not None and free_motion_raw is not None:
         checks.append(_bounded("false_positives.fpn_per_hour_raw", free_motion_raw.fpn_per_hour,
                                free_motion_raw.fpn_per_hour_upper95, fp.fpn_per_hour_upper95_max_raw,

@@ -129,6 +129,9 @@ class _Context:
         self.target_serial = self.target[0]
         self.upload = self.fleet.select(self.target_serial, "upload")
         self.source_collisions = [f for s in self.sources for f in self.fleet.select(s, "train", COLLISION)]
+        # the jobs' gate evidence must come from collisions the baseline never saw: the 'pool' split
+        pool = [f for s in self.sources for f in self.fleet.select(s, "pool", COLLISION)]
+        self.job_pool = pool or self.source_collisions
         self.data_key = _digest({"upload": [f.sha256 for f in self.upload],
                                  "pool": [f.sha256 for f in self.source_collisions]})
         self._unit: TestUnit | None = None
@@ -319,7 +322,7 @@ def table7(ctx: _Context) -> Table7Result:
                                                 ("job r_col auto, calibrated", "auto", True))]
     key = model_key(ctx.baseline_dir())
     jobs = [run_job(r, r.folder(s.work_dir, key, ctx.data_key), ctx.baseline_dir(), ctx.upload,
-                    ctx.source_collisions, ctx.unit(), s.work_dir, ctx.log) for r in requests]
+                    ctx.job_pool, ctx.unit(), s.work_dir, ctx.log) for r in requests]
     return Table7Result(provenance=ctx.provenance(started), direct=ctx.direct(), specific=specific,
                         whole_upload=whole, jobs=jobs)
 

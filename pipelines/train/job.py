@@ -133,7 +133,9 @@ class _Context:
         target = _read_all(spec.target)
         self.target: TimeSplit = split_target(target, spec.holdout_minutes * 60,
                                               spec.select_minutes * 60 if needs_select else 0.0)
-        self.source: TimeSplit = split_source(_read_all(spec.source_collisions), spec.source_holdout_fraction)
+        source = _read_all(spec.source_collisions)
+        self.seen_by_baseline = _seen_by_baseline(spec.baseline, source)
+        self.source: TimeSplit = split_source(source, spec.source_holdout_fraction)
         _check_disjoint(self.target, self.source)
         iv, scaler = baseline.input_version, baseline._scaler()
         self.free = free_windows(self.target.train, iv, scaler)
@@ -152,6 +154,16 @@ class _Context:
                              len(self.free), select_fpn_per_hour_cf=select.fpn_per_hour if select else None,
                              select_fpn_upper95_cf=select.fpn_per_hour_upper95 if select else None,
                              source_df_rate=source.df_rate, source_dd_mean_ms=source.detection_delay_ms.mean)
+
+
+def _seen_by_baseline(baseline: Path, source: list[Recording]) -> int | None:
+    """Return how many source recordings the baseline was trained on (train_config.json hashes); None unknown."""
+    try:
+        data = json.loads((baseline / "train_config.json").read_text(encoding="utf-8"))["data"]
+        trained = {entry["content_sha256"] for entry in data}
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return sum(content_hash(r) in trained for r in source)
 
 
 def _check_disjoint(target: TimeSplit, source: TimeSplit) -> None:
@@ -270,7 +282,7 @@ def run_finetune_job(spec: FinetuneJobSpec) -> FinetuneResult:
     holdout = _evaluate(model, ctx.target.holdout, gates, threshold)
     holdout_raw = _evaluate(model, ctx.target.holdout, gates, threshold, cf=False)
     source = _evaluate(model, ctx.source.holdout, gates, threshold)
-    verdict = check_gates(gates, source, holdout, holdout_raw)
+    verdict = check_gates(gates, source, holdout, holdout_raw, ctx.seen_by_baseline)
     model.save(spec.out / "detector")
     chosen = next(i for i, t in enumerate(tries) if t.chosen)
     shutil.copyfile(spec.out / "tries" / f"{chosen:02d}" / "logs" / "metrics.csv", spec.out / "curves.csv")

@@ -40,10 +40,10 @@ def _reports(events=80, missed=0, minutes=15.0, fa=0, delay=10):
 
 def test_default_gates_accept_a_good_model():
     gates, coll, free = _reports()
-    verdict = check_gates(gates, coll, free)
+    verdict = check_gates(gates, coll, free, seen_by_baseline=0)
     assert verdict.accepted, verdict.summary()
     assert [c.name for c in verdict.checks] == [
-        "evidence.collisions", "evidence.free_motion_minutes", "detection.df_rate",
+        "evidence.collisions", "evidence.free_motion_minutes", "evidence.source_holdout_unseen", "detection.df_rate",
         "detection.dd_mean_ms", "detection.dd_p95_ms", "false_positives.fpn_per_hour_cf"]
     dd = next(c for c in verdict.checks if c.name == "detection.dd_mean_ms")
     assert dd.measured == pytest.approx(12.0)  # 10 ms delay + CF of 3 ms adds 2 ms
@@ -51,7 +51,7 @@ def test_default_gates_accept_a_good_model():
 
 def test_false_alarms_fail_with_the_specific_reason():
     gates, coll, free = _reports(fa=3)
-    verdict = check_gates(gates, coll, free)
+    verdict = check_gates(gates, coll, free, seen_by_baseline=0)
     assert not verdict.accepted
     [failure] = verdict.failures
     assert failure.name == "false_positives.fpn_per_hour_cf"
@@ -61,7 +61,7 @@ def test_false_alarms_fail_with_the_specific_reason():
 
 def test_missed_collisions_and_slow_detection_fail():
     gates, coll, free = _reports(events=60, missed=6, delay=30)
-    verdict = check_gates(gates, coll, free)
+    verdict = check_gates(gates, coll, free, seen_by_baseline=0)
     names = {c.name for c in verdict.failures}
     assert names == {"detection.df_rate", "detection.dd_mean_ms"}
     assert "missed collisions (6/60)" in verdict.summary()
@@ -69,7 +69,7 @@ def test_missed_collisions_and_slow_detection_fail():
 
 def test_too_little_evidence_fails_even_with_zero_errors():
     gates, coll, free = _reports(events=20, minutes=5)
-    verdict = check_gates(gates, coll, free)
+    verdict = check_gates(gates, coll, free, seen_by_baseline=0)
     names = {c.name for c in verdict.failures}
     assert {"evidence.collisions", "evidence.free_motion_minutes"} <= names
 
@@ -89,3 +89,21 @@ def test_gate_file_errors_are_specific(tmp_path: Path):
     with pytest.raises(GateFileError, match="no such gate file"):
         load_gates(tmp_path / "missing.toml")
     assert text["detection"]["df_rate_upper95_max"] == 0.05
+
+
+@pytest.mark.parametrize("seen", [1, None])
+def test_collisions_the_baseline_trained_on_are_not_evidence(seen):
+    gates, coll, free = _reports()
+    verdict = check_gates(gates, coll, free, seen_by_baseline=seen)
+    [failure] = verdict.failures
+    assert failure.name == "evidence.source_holdout_unseen"
+    assert ("1 of 1 recordings the baseline was trained on" if seen else "cannot tell") in failure.reason
+
+
+def test_a_gate_file_may_waive_the_unseen_holdout(tmp_path):
+    text = (Path(__file__).parents[2] / "pipelines/acceptance/default_gates.toml").read_text()
+    path = tmp_path / "gates.toml"
+    path.write_text(text.replace("min_collisions = 50", "min_collisions = 50\nunseen_source_holdout = false"))
+    _, coll, free = _reports()
+    verdict = check_gates(load_gates(path), coll, free, seen_by_baseline=3)
+    assert verdict.accepted and "evidence.source_holdout_unseen" not in [c.name for c in verdict.checks]

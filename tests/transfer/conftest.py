@@ -16,6 +16,7 @@ from pipelines.train import train_detector
 class TransferData:
     baseline_dir: Path
     source_collisions: list[Path]
+    source_pool: list[Path]
     target_upload: list[Path]
     target: list[Recording]
 
@@ -31,10 +32,11 @@ def transfer_data(tmp_path_factory) -> TransferData:
 
     source = [sim("SRC-1", "collision_session", 2.0, 150, "a"), sim("SRC-2", "collision_session", 0.0, 150, "a")]
     source_free = [sim("SRC-1", "free_motion", 2.0, 90, "b")]
+    pool = [sim("SRC-1", "collision_session", 2.0, 150, "pool"), sim("SRC-2", "collision_session", 0.0, 150, "pool")]
     target = [sim("TGT-3", "free_motion", 2.0, 150, "u0"), sim("TGT-3", "free_motion", 0.0, 150, "u1")]
     baseline = root / "baseline"
     train_detector("mnn", "ver4", source + source_free, out_dir=baseline, max_epochs=40, seed=0, num_threads=1,
                    batch_size=512)
     from pipelines.data.recording import read_recording
 
-    return TransferData(baseline, source, target, [read_recording(p) for p in target])
+    return TransferData(baseline, source, pool, target, [read_recording(p) for p in target])

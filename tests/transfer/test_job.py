@@ -33,7 +33,7 @@ def _gates(tmp_path: Path, text: str = LENIENT) -> Path:
 
 def _spec(data, tmp_path: Path, **kw) -> FinetuneJobSpec:
     return FinetuneJobSpec(baseline=data.baseline_dir, target=data.target_upload,
-                           source_collisions=data.source_collisions, out=tmp_path / "job", holdout_minutes=1.0,
+                           source_collisions=data.source_pool, out=tmp_path / "job", holdout_minutes=1.0,
                            max_epochs=2, **kw)
 
 
@@ -53,7 +53,7 @@ def test_accepted_job_exports_a_model_that_scores_like_torch(transfer_data, tmp_
     from pipelines.data.recording import read_recording
     from pipelines.train.mixture import split_source
 
-    held = split_source([read_recording(p) for p in transfer_data.source_collisions], 0.3).holdout
+    held = split_source([read_recording(p) for p in transfer_data.source_pool], 0.3).holdout
     kw = {"threshold": 0.99, "cf_ms": 3, "grace_ms": 50}
     a = evaluate_many([(torch_detector.score(r), r.collision, r.header.tool_mass_kg) for r in held], **kw)
     b = evaluate_many([(score_recording_onnx(artifact, r), r.collision, r.header.tool_mass_kg) for r in held], **kw)
@@ -72,12 +72,21 @@ def test_failing_gate_gives_a_verdict_with_the_reason_and_no_model(transfer_data
     assert "at least 1e+05 needed" in failed[0]["reason"]
 
 
+def test_the_baselines_own_training_collisions_are_refused_as_evidence(transfer_data, tmp_path):
+    spec = _spec(transfer_data, tmp_path, gates=_gates(tmp_path))
+    result = run_finetune_job(spec.model_copy(update={"source_collisions": transfer_data.source_collisions}))
+    assert not result.accepted and result.model_path is None
+    [failed] = result.verdict.failures
+    assert failed.name == "evidence.source_holdout_unseen" and failed.measured == 2
+    assert "2 of 2 recordings the baseline was trained on" in failed.reason
+
+
 def test_cli_exit_codes(transfer_data, tmp_path):
     runner = CliRunner()
     base = ["finetune", "--baseline", str(transfer_data.baseline_dir), "--out", str(tmp_path / "cli"),
             "--holdout-minutes", "1", "--max-epochs", "1", "--gates", str(_gates(tmp_path))]
     base += [x for p in transfer_data.target_upload for x in ("--target", str(p))]
-    base += [x for p in transfer_data.source_collisions for x in ("--source-collisions", str(p))]
+    base += [x for p in transfer_data.source_pool for x in ("--source-collisions", str(p))]
     ok = runner.invoke(app, base)
     assert ok.exit_code == 0, ok.output
     assert json.loads((tmp_path / "cli" / "manifest_extra.json").read_text())["hyperparameters"]["r_col"] == 0.025
