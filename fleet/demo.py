@@ -49,7 +49,7 @@ def baseline(root: Path, data: Path, reg: Registry) -> Path:
     """Train the baseline MNN on both source units and publish it as mnn-ur5@production."""
     out = root / "baseline"
     files = _files(data, "source", "train")
-    detector = train_detector("mnn", "ver4", files, out_dir=out, max_epochs=15, seed=0, num_threads=1)
+    detector = train_detector("mnn", "ver4", files, out_dir=out, seed=0, num_threads=1)
     recs = [read_recording(p) for p in files[:2]]
     onnx = export_detector(detector, out / "model.onnx", recs, model_version="baseline", threshold=0.99, cf_ms=3,
                            training_data_sha256=[])
@@ -62,7 +62,7 @@ def baseline(root: Path, data: Path, reg: Registry) -> Path:
 def finetune(root: Path, data: Path, base: Path, reg: Registry) -> None:
     """Fine-tune for the target unit, gate it, and publish the signed model as unit/SN@candidate."""
     spec = FinetuneJobSpec(baseline=base, target=_files(data, "target", "upload"),
-                           source_collisions=_files(data, "source", "train", "collision_session"),
+                           source_collisions=_files(data, "source", "pool", "collision_session"),
                            out=root / "job", gates=DEPLOY / "gates_demo.toml", holdout_minutes=4.0, max_epochs=15)
     result = run_finetune_job(spec)
     console.print(f"  {result.verdict.summary()}", highlight=False)

@@ -22,7 +22,7 @@ def train_cmd(
     input_version: str = typer.Option("ver4", "--input", help="input version ver1..ver4 (learned detectors)"),
     max_epochs: int | None = typer.Option(None, "--max-epochs", min=1, help="epochs (default: the preset's)"),
     seed: int = typer.Option(0, "--seed", help="seed of initialization and shuffling"),
-    preset: str = typer.Option("fast", "--preset", help="fast (batch 4096, lr 1e-3 cosine) or paper"),
+    preset: str = typer.Option("fast", "--preset", help="fast (batch 512, lr 1e-3 cosine) or paper"),
     batch_size: int | None = typer.Option(None, "--batch-size", min=2, help="override the preset's batch"),
     lr: float | None = typer.Option(None, "--lr", help="override the preset's learning rate"),
     threads: int = typer.Option(2, "--threads", min=1, help="torch CPU threads"),

@@ -1,6 +1,6 @@
 """Training hyper-parameters of the learned detectors, as one typed, fully resolved config.
 
-Two presets: 'fast' (the default: batch 4096, Adam lr 1e-3 with a per-step cosine decay to 1 % over
+Two presets: 'fast' (the default: batch 512, Adam lr 1e-3 with a per-step cosine decay to 1 % over
 40 epochs) and 'paper' (reference/003 §II-E: batch 1000, Adam lr 1e-5 constant, 500 epochs). Any
 field can be overridden; the resolved config is written beside every trained model.
 """
@@ -14,7 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from pipelines.typed_files import first_error
 
 PRESETS: dict[str, dict[str, Any]] = {
-    "fast": {"batch_size": 4096, "lr": 1e-3, "max_epochs": 40, "schedule": "cosine"},
+    "fast": {"batch_size": 512, "lr": 1e-3, "max_epochs": 40, "schedule": "cosine"},
     "paper": {"batch_size": 1000, "lr": 1e-5, "max_epochs": 500, "schedule": "constant"},
 }
 
@@ -29,7 +29,7 @@ class TrainConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     preset: Literal["fast", "paper"] = "fast"
-    batch_size: int = Field(default=4096, ge=2)
+    batch_size: int = Field(default=512, ge=2)
     lr: float = Field(default=1e-3, gt=0)
     max_epochs: int = Field(default=40, ge=1)
     schedule: Literal["cosine", "constant"] = "cosine"

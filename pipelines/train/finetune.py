@@ -24,7 +24,7 @@ from pipelines.train.fit import _load_best, _trainer, training_context
 from pipelines.train.module import ClassifierModule
 
 #: Fine-tuning defaults: the paper fine-tunes at a five times smaller learning rate than training.
-FINETUNE_DEFAULTS: dict[str, Any] = {"lr": 2e-4, "max_epochs": 20, "batch_size": 4096, "schedule": "cosine",
+FINETUNE_DEFAULTS: dict[str, Any] = {"lr": 2e-4, "max_epochs": 20, "batch_size": 512, "schedule": "cosine",
                                      "val_fraction": 0.0, "num_threads": 1}
 
 EpochProbe = Callable[[int, NeuralDetector], dict[str, Any]]
