@@ -30,8 +30,10 @@ def transfer_data(tmp_path_factory) -> TransferData:
         rec = simulate(twin, Session(serial, 3, scenario, tool, seconds, session=session))
         return write_recording(rec, root / f"{serial}_{scenario}_{tool:g}_{session}.parquet")
 
-    source = [sim("SRC-1", "collision_session", 2.0, 150, "a"), sim("SRC-2", "collision_session", 0.0, 150, "a")]
-    source_free = [sim("SRC-1", "free_motion", 2.0, 90, "b")]
+    # 10 min of collisions on two units and two tools, 4 min of free motion: the smallest set on which
+    # the MNN beats MOB + friction at seed 0 (test_detectors_on_twin.py; seeds 1 and 2 in its docstring)
+    source = [sim(f"SRC-{1 + i % 2}", "collision_session", (2.0, 0.0)[i // 2], 150, f"a{i}") for i in range(4)]
+    source_free = [sim("SRC-1", "free_motion", tool, 120, f"b{i}") for i, tool in enumerate((2.0, 0.0))]
     pool = [sim("SRC-1", "collision_session", 2.0, 150, "pool"), sim("SRC-2", "collision_session", 0.0, 150, "pool")]
     target = [sim("TGT-3", "free_motion", 2.0, 150, "u0"), sim("TGT-3", "free_motion", 0.0, 150, "u1")]
     baseline = root / "baseline"

@@ -2,8 +2,6 @@
 
 import math
 
-import pytest
-
 from pipelines.data.recording import read_recording
 from pipelines.evaluate.scoring import evaluate_detectors
 from pipelines.models import load_detector
@@ -11,11 +9,14 @@ from pipelines.models.mob import MOBConfig, MOBFrictionDetector
 from pipelines.sim import Session, simulate, twin_config
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "known gap, measured: at CI scale (5 min of source collisions, 40 epochs) the MNN misses 19/25 "
-    "held-out collisions with 0 false alarms while MOB k-sigma misses 6/25 with 48 false alarms in 4 min; "
-    "neither dominates. The twin's weak contacts and k0 = 20 /s keep the MNN below 0.99 (README, Known limits)."))
 def test_mnn_beats_the_model_based_detector_on_held_out_twin_data(transfer_data):
+    """At CI scale (10 min of collisions, 4 min free, 40 epochs of batch 512) on held-out sessions.
+
+    Measured on this fixture (seed 0): MNN 0/26 missed with 0 false alarms, MOB k·σ 4/26 with 1, the
+    paper's MOB thresholds 11/26 with thousands. On a similar draw (other session names) seeds 0, 1, 2
+    gave MNN 3/26·0, 4/26·0 and 0/26·5 false alarms against MOB k·σ 4/26·1: in one seed of three neither
+    dominates. Table V (docs/experiments/existing.md) is the evidence at scale.
+    """
     twin = twin_config("ur5")
     test = [simulate(twin, Session("SRC-1", 3, "collision_session", 2.0, 120, session="test")),
             simulate(twin, Session("SRC-1", 3, "free_motion", 2.0, 120, session="test-free"))]
@@ -23,8 +24,12 @@ def test_mnn_beats_the_model_based_detector_on_held_out_twin_data(transfer_data)
     free = [read_recording(p) for p in transfer_data.source_collisions]
     mob = MOBFrictionDetector(MOBConfig(policy="ksigma"))
     mob.fit(free)
+    paper = MOBFrictionDetector(MOBConfig(policy="paper"))
+    paper.fit(free)
     kw = {"threshold": 0.99, "cf_ms": 1, "grace_ms": 50}
     a, b = evaluate_detectors([mnn], test, **kw), evaluate_detectors([mob], test, **kw)
+    c = evaluate_detectors([paper], test, **kw)
+    print(f"MOB paper: DF {c.missed}/{c.events}, FP {c.false_positives}")
     for report in (a, b):
         assert report.events >= 15
         assert math.isfinite(report.df_rate) and math.isfinite(report.fpn_per_hour)

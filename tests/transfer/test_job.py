@@ -77,8 +77,8 @@ def test_the_baselines_own_training_collisions_are_refused_as_evidence(transfer_
     result = run_finetune_job(spec.model_copy(update={"source_collisions": transfer_data.source_collisions}))
     assert not result.accepted and result.model_path is None
     [failed] = result.verdict.failures
-    assert failed.name == "evidence.source_holdout_unseen" and failed.measured == 2
-    assert "2 of 2 recordings the baseline was trained on" in failed.reason
+    assert failed.name == "evidence.source_holdout_unseen" and failed.measured == 4
+    assert "4 of 4 recordings the baseline was trained on" in failed.reason
 
 
 def test_cli_exit_codes(transfer_data, tmp_path):
