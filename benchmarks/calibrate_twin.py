@@ -400,8 +400,9 @@ Written for the M0609 config `{m0609_sha}` and the UR5 config `{ur5_sha}`; re-re
   per-event peaks (the real 18 are all pushes; the twin's p10 is a little lower, its median a
   little higher). The p95 residual over all collision samples is now above the real arm's on
   joints 2–3 (about 80–100 and 50–60 against 63 and 31 Nm), because the twin's long strong pushes
-  dominate that figure; the per-event peaks decide detection, so they were the target. Before this calibration (commit `65c00da`: 35–220 N pushes with fixed
-  150 ms ramps, 60–400 N impacts, no lever check) the same per-event code gave p10/p50 of 10/27 Nm
+  dominate that figure; the per-event peaks decide detection, so they were the target. Before
+  this calibration (commit `65c00da`: 35–220 N pushes with fixed 150 ms ramps, 60–400 N impacts,
+  no lever check) the same per-event code gave p10/p50 of 10/27 Nm
   on a 3-min twin M0609 session against the real 28/41 Nm, 22 % of events below 15 Nm against the
   real 6 %, and 6 % never above 5 σ: a share of contacts ran along the joint axes (on the upper arm
   next to the shoulder, 0.06 m median lever) and no joint-torque detector could see them. Joint 4

@@ -42,6 +42,8 @@ def finetune_cmd(
     holdout_minutes: float = typer.Option(15.0, "--holdout-minutes", help="last minutes of the upload, never trained"),
     calibrate_threshold: bool = typer.Option(False, "--calibrate-threshold", help="choose the unit's threshold"),
     freeze_modules: bool = typer.Option(False, "--freeze-modules", help="train only the concatenate network"),
+    source_free_ratio: float = typer.Option(0.1, "--source-free-ratio", min=0.0,
+                                            help="source free-motion windows per target window (0 = the paper)"),
     max_epochs: int = typer.Option(20, "--max-epochs", min=1),
     lr: float = typer.Option(2e-4, "--lr", help="fine-tuning learning rate"),
     seed: int = typer.Option(0, "--seed"),
@@ -53,7 +55,7 @@ def finetune_cmd(
         spec = FinetuneJobSpec(baseline=baseline, target=target, source_collisions=source_collisions, out=out,
                                gates=gates, collision_ratio=_ratio(collision_ratio), holdout_minutes=holdout_minutes,
                                calibrate_threshold=calibrate_threshold, freeze_modules=freeze_modules,
-                               max_epochs=max_epochs, lr=lr, seed=seed, model_version=model_version)
+                               source_free_ratio=source_free_ratio, max_epochs=max_epochs, lr=lr, seed=seed, model_version=model_version)
         result = run_finetune_job(spec)
     except (FinetuneJobError, MixtureError, RecordingError, DetectorError, GateFileError) as exc:
         err.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)

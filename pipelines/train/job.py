@@ -32,6 +32,7 @@ from pipelines.train.mixture import (
     describe,
     free_windows,
     mix,
+    source_free_windows,
     split_source,
     split_target,
 )
@@ -69,6 +70,9 @@ class FinetuneJobSpec(BaseModel):
     holdout_minutes: float = Field(15.0, gt=0)
     select_minutes: float = Field(10.0, gt=0, description="calibration slice for 'auto' and threshold calibration")
     source_holdout_fraction: float = Field(0.3, gt=0, lt=1)
+    source_free_ratio: float = Field(
+        0.1, ge=0, description="source free-motion windows (label 0) per target window added to the mixture"
+    )
     calibrate_threshold: bool = False
     fpn_target_per_hour: float = Field(0.0, ge=0, description="threshold calibration: FPn/h allowed on the slice")
     freeze_modules: bool = False
@@ -140,18 +144,20 @@ class _Context:
         iv, scaler = baseline.input_version, baseline._scaler()
         self.free = free_windows(self.target.train, iv, scaler)
         self.collisions = collision_windows(self.source.train, iv, scaler)
+        self.source_free = source_free_windows(self.source.train, iv, scaler) if spec.source_free_ratio else None
 
     def run_try(self, ratio: float, index: int) -> tuple[NeuralDetector, Try]:
         spec = self.spec
-        mixture = mix(self.free, self.collisions, ratio, spec.seed)
+        mixture = mix(self.free, self.collisions, ratio, spec.seed, self.source_free, spec.source_free_ratio)
         detector, _ = finetune_network(self.baseline, mixture, self.spec.out / "tries" / f"{index:02d}",
                                        seed=spec.seed, freeze_modules=spec.freeze_modules, lr=spec.lr,
                                        max_epochs=spec.max_epochs)
         source = _evaluate(detector, self.source.holdout, self.gates, self.gates.threshold)
         select = _evaluate(detector, self.target.select, self.gates, self.gates.threshold) \
             if self.target.select else None
-        return detector, Try(collision_ratio=ratio, target_windows=len(self.free), collision_windows=len(mixture) -
-                             len(self.free), select_fpn_per_hour_cf=select.fpn_per_hour if select else None,
+        return detector, Try(collision_ratio=ratio, target_windows=len(self.free),
+                             collision_windows=int(mixture.labels.sum()),
+                             select_fpn_per_hour_cf=select.fpn_per_hour if select else None,
                              select_fpn_upper95_cf=select.fpn_per_hour_upper95 if select else None,
                              source_df_rate=source.df_rate, source_dd_mean_ms=source.detection_delay_ms.mean)
 
@@ -324,7 +330,8 @@ def manifest_extra(result: FinetuneResult, spec: FinetuneJobSpec, parent: tuple[
         "gate": result.verdict.model_dump(mode="json"),
         "hyperparameters": {"r_col": result.collision_ratio, "learning_rate": spec.lr, "epochs": spec.max_epochs,
                             "seed": spec.seed, "extra": {"freeze_modules": spec.freeze_modules,
-                                                         "holdout_minutes": spec.holdout_minutes}},
+                                                         "holdout_minutes": spec.holdout_minutes,
+                                                         "source_free_ratio": spec.source_free_ratio}},
         "description": f"fine-tuned from {spec.baseline} on {len(spec.target)} target recording(s)"}
     if parent is not None:
         extra["parent"] = {"name": parent[0], "version": parent[1]}

@@ -1,5 +1,9 @@
 """The data mixture of reference/003 §IV: target free motion (label 0) + source collisions (label 1).
 
+Beyond the paper, an optional share of source free motion (label 0, from the same source collision
+recordings) keeps the network from learning "looks like a source unit" as a sign of collision: a
+shortcut that makes DD/DF measured on source collisions meaningless (alarms already on at onset).
+
 The target's upload is split by time, never shuffled: the last `holdout_s` seconds are the
 holdout that judges false alarms, the `select_s` before it a selection slice (collision-ratio
 search, threshold calibration); only what precedes is trained on. Source collision recordings are
@@ -73,13 +77,29 @@ def split_target(recordings: Sequence[Recording], holdout_s: float, select_s: fl
     return TimeSplit(train, select, holdout)
 
 
+def free_cut(label: np.ndarray, index: int) -> int:
+    """Return the first cut >= `index` that splits no collision event (label not on at both cut − 1 and cut)."""
+    if index <= 0:
+        return 0
+    inside = label[index - 1:-1] & label[index:]
+    free = np.flatnonzero(~inside)
+    return index + int(free[0]) if len(free) else len(label)
+
+
 def split_source(recordings: Sequence[Recording], holdout_fraction: float) -> TimeSplit:
-    """Split each source collision recording by time: first part for the mixture, last part held out."""
+    """Split each source collision recording by time: first part for the mixture, last part held out.
+
+    The cut moves forward to the first moment no collision is running, so no event is split in two
+    (a held-out event whose onset lies in the training part could be neither trained on nor detected).
+    """
     if not 0 < holdout_fraction < 1:
         raise MixtureError(f"source holdout fraction must be in (0, 1), got {holdout_fraction}")
     train, holdout = [], []
     for rec in recordings:
-        cut = int(len(rec) * (1 - holdout_fraction))
+        cut = free_cut(rec.collision, int(len(rec) * (1 - holdout_fraction)))
+        if cut >= len(rec):
+            raise MixtureError(f"source recording of {rec.header.serial} ({rec.header.scenario}) is in collision "
+                               "from the holdout cut to its end; nothing to hold out")
         train.append(rec.slice(0, cut))
         holdout.append(rec.slice(cut, len(rec)))
     return TimeSplit(train, [], holdout)
@@ -94,6 +114,13 @@ def collision_windows(recordings: Sequence[Recording], input_version: str, scale
     return WindowSet(windows.windows[keep], windows.labels[keep])
 
 
+def source_free_windows(recordings: Sequence[Recording], input_version: str, scaler: MinMaxScaler) -> WindowSet:
+    """Return the scaled training-grid windows of source collision recordings whose label is free motion."""
+    windows = build_windows(recordings, input_version, scaler)
+    keep = windows.labels == 0
+    return WindowSet(windows.windows[keep], windows.labels[keep])
+
+
 def free_windows(recordings: Sequence[Recording], input_version: str, scaler: MinMaxScaler) -> WindowSet:
     """Return the scaled training-grid windows of target free motion, all labelled 0."""
     try:
@@ -103,25 +130,35 @@ def free_windows(recordings: Sequence[Recording], input_version: str, scaler: Mi
     return WindowSet(windows.windows, torch.zeros(len(windows), dtype=torch.long))
 
 
-def mix(target: WindowSet, collisions: WindowSet | None, collision_ratio: float, seed: int) -> WindowSet:
+def _draw(pool: WindowSet, n: int, generator: torch.Generator) -> WindowSet:
+    """Return n windows of `pool`: without replacement while it is large enough, with replacement beyond."""
+    index = torch.randperm(len(pool), generator=generator)[:n] if n <= len(pool) else \
+        torch.randint(len(pool), (n,), generator=generator)
+    return WindowSet(pool.windows[index], pool.labels[index])
+
+
+def mix(target: WindowSet, collisions: WindowSet | None, collision_ratio: float, seed: int,
+        source_free: WindowSet | None = None, source_free_ratio: float = 0.0) -> WindowSet:
     """Return target windows plus round(r_col · n_T) source collision windows drawn with `seed`.
 
-    Drawn without replacement while the pool is large enough, with replacement beyond it.
-    r_col = 0 is the free-motion-only variant.
+    r_col = 0 is the free-motion-only variant. With `source_free`, round(source_free_ratio · n_T)
+    source free-motion windows (label 0) are added too; they do not count in r_col.
     """
     if collision_ratio < 0:
         raise MixtureError(f"collision ratio must be >= 0, got {collision_ratio}")
-    n_s = int(round(collision_ratio * len(target)))
-    if n_s == 0 or collisions is None:
-        return target
+    if source_free_ratio < 0:
+        raise MixtureError(f"source free ratio must be >= 0, got {source_free_ratio}")
     generator = torch.Generator().manual_seed(int(seed))
-    pool = len(collisions)
-    if n_s <= pool:
-        index = torch.randperm(pool, generator=generator)[:n_s]
-    else:
-        index = torch.randint(pool, (n_s,), generator=generator)
-    return WindowSet(torch.cat([target.windows, collisions.windows[index]]),
-                     torch.cat([target.labels, collisions.labels[index]]))
+    parts = [target]
+    n_s = int(round(collision_ratio * len(target)))
+    if n_s > 0 and collisions is not None:
+        parts.append(_draw(collisions, n_s, generator))
+    n_f = int(round(source_free_ratio * len(target)))
+    if n_f > 0 and source_free is not None and len(source_free):
+        parts.append(_draw(source_free, n_f, generator))
+    if len(parts) == 1:
+        return target
+    return WindowSet(torch.cat([p.windows for p in parts]), torch.cat([p.labels for p in parts]))
 
 
 def sample_count(windows: WindowSet) -> tuple[int, int]:

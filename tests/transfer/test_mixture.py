@@ -6,7 +6,7 @@ from hypothesis import strategies as st
 
 from pipelines.data.recording import content_hash
 from pipelines.train.data import WindowSet
-from pipelines.train.mixture import MixtureError, mix, sample_count, split_source, split_target
+from pipelines.train.mixture import MixtureError, free_cut, mix, sample_count, split_source, split_target
 
 
 def _windows(n: int, label: int) -> WindowSet:
@@ -64,3 +64,34 @@ def test_source_split_holds_out_the_tail_of_each_recording(transfer_data):
     split = split_source([rec], 0.3)
     assert len(split.train[0]) + len(split.holdout[0]) == len(rec)
     assert len(split.holdout[0]) == len(rec) - int(len(rec) * 0.7)
+
+
+@settings(max_examples=200, deadline=None)
+@given(label=st.lists(st.booleans(), min_size=2, max_size=60), at=st.integers(0, 59))
+def test_free_cut_never_splits_a_collision_event(label, at):
+    label = np.array(label)
+    at = min(at, len(label) - 1)
+    cut = free_cut(label, at)
+    assert at <= cut <= len(label)
+    if 0 < cut < len(label):
+        assert not (label[cut - 1] and label[cut])
+    # nothing earlier than `cut` (and at or after `at`) would have done
+    assert all(label[i - 1] and label[i] for i in range(max(at, 1), cut))
+
+
+def test_source_split_moves_the_cut_out_of_a_collision(transfer_data):
+    from pipelines.data.recording import read_recording
+
+    recs = [read_recording(p) for p in transfer_data.source_pool]
+    split = split_source(recs, 0.3)
+    for train, held in zip(split.train, split.holdout, strict=True):
+        assert not (train.collision[-1] and held.collision[0])
+
+
+def test_source_free_windows_join_the_mixture_without_changing_r_col():
+    target, collisions, source_free = _windows(1000, 0), _windows(50, 1), _windows(300, 0)
+    mixture = mix(target, collisions, 0.025, seed=1, source_free=source_free, source_free_ratio=0.1)
+    assert sample_count(mixture) == (1000 + 100, 25)
+    assert torch.equal(mixture.windows[:1000], target.windows)
+    with pytest.raises(MixtureError, match="must be >= 0"):
+        mix(target, collisions, 0.025, seed=1, source_free=source_free, source_free_ratio=-0.1)
