@@ -85,11 +85,15 @@ def needed_models(specs: Sequence[ExperimentSpec], seeds: int) -> list[tuple[Mod
 
 
 def git_commit(root: Path = REPO_ROOT) -> str:
-    """Return `git rev-parse --short HEAD`, marked '+uncommitted' when tracked files differ from HEAD."""
+    """Return `git rev-parse --short HEAD`, marked '+uncommitted' when tracked files differ from HEAD.
+
+    docs/ is left out of the comparison: the tables a run has already written there are its output,
+    not code that made its numbers.
+    """
     try:
         head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True,
                               text=True, check=True, timeout=10).stdout.strip()
-        dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--"], cwd=root, capture_output=True,
+        dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", ".", ":(exclude)docs"], cwd=root, capture_output=True,
                                timeout=10).returncode != 0
     except (OSError, subprocess.SubprocessError):
         return "unknown (not a git checkout)"
