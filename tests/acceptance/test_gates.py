@@ -103,7 +103,7 @@ def test_collisions_the_baseline_trained_on_are_not_evidence(seen):
 def test_a_gate_file_may_waive_the_unseen_holdout(tmp_path):
     text = (Path(__file__).parents[2] / "pipelines/acceptance/default_gates.toml").read_text()
     path = tmp_path / "gates.toml"
-    path.write_text(text.replace("min_collisions = 50", "min_collisions = 50\nunseen_source_holdout = false"))
+    path.write_text(text.replace("unseen_source_holdout = true", "unseen_source_holdout = false"))
     _, coll, free = _reports()
     verdict = check_gates(load_gates(path), coll, free, seen_by_baseline=3)
     assert verdict.accepted and "evidence.source_holdout_unseen" not in [c.name for c in verdict.checks]
