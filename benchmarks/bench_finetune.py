@@ -40,7 +40,9 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     upload = files(args.data, "target", "upload", "free_motion")
-    sources = files(args.data, "source", "train", "collision_session")
+    # the pool the baseline never trained on (the gates refuse its training collisions as evidence)
+    sources = files(args.data, "source", "pool", "collision_session") or files(args.data, "source", "train",
+                                                                            "collision_session")
     t0 = time.perf_counter()
     minutes = sum(read_recording(p).duration_s for p in upload) / 60
     for p in sources:
