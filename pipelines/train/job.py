@@ -28,11 +28,10 @@ from pipelines.train.finetune import finetune_network
 from pipelines.train.mixture import (
     MixtureError,
     TimeSplit,
-    collision_windows,
     describe,
     free_windows,
     mix,
-    source_free_windows,
+    source_windows,
     split_source,
     split_target,
 )
@@ -143,8 +142,7 @@ class _Context:
         _check_disjoint(self.target, self.source)
         iv, scaler = baseline.input_version, baseline._scaler()
         self.free = free_windows(self.target.train, iv, scaler)
-        self.collisions = collision_windows(self.source.train, iv, scaler)
-        self.source_free = source_free_windows(self.source.train, iv, scaler) if spec.source_free_ratio else None
+        self.collisions, self.source_free = source_windows(self.source.train, iv, scaler)
 
     def run_try(self, ratio: float, index: int) -> tuple[NeuralDetector, Try]:
         spec = self.spec

@@ -105,20 +105,19 @@ def split_source(recordings: Sequence[Recording], holdout_fraction: float) -> Ti
     return TimeSplit(train, [], holdout)
 
 
-def collision_windows(recordings: Sequence[Recording], input_version: str, scaler: MinMaxScaler) -> WindowSet:
-    """Return the scaled training-grid windows of `recordings` whose label is collision."""
+def source_windows(recordings: Sequence[Recording], input_version: str,
+                   scaler: MinMaxScaler) -> tuple[WindowSet, WindowSet]:
+    """Return the scaled training-grid windows of source collision recordings: (collision, free motion)."""
     windows = build_windows(recordings, input_version, scaler)
     if len(windows) == 0 or not bool(windows.labels.any()):
         raise MixtureError("the source collision pool has no labelled collision window")
-    keep = windows.labels == 1
-    return WindowSet(windows.windows[keep], windows.labels[keep])
+    hit = windows.labels == 1
+    return WindowSet(windows.windows[hit], windows.labels[hit]), WindowSet(windows.windows[~hit], windows.labels[~hit])
 
 
-def source_free_windows(recordings: Sequence[Recording], input_version: str, scaler: MinMaxScaler) -> WindowSet:
-    """Return the scaled training-grid windows of source collision recordings whose label is free motion."""
-    windows = build_windows(recordings, input_version, scaler)
-    keep = windows.labels == 0
-    return WindowSet(windows.windows[keep], windows.labels[keep])
+def collision_windows(recordings: Sequence[Recording], input_version: str, scaler: MinMaxScaler) -> WindowSet:
+    """Return the scaled training-grid windows of `recordings` whose label is collision."""
+    return source_windows(recordings, input_version, scaler)[0]
 
 
 def free_windows(recordings: Sequence[Recording], input_version: str, scaler: MinMaxScaler) -> WindowSet:
