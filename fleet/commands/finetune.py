@@ -55,7 +55,8 @@ def finetune_cmd(
         spec = FinetuneJobSpec(baseline=baseline, target=target, source_collisions=source_collisions, out=out,
                                gates=gates, collision_ratio=_ratio(collision_ratio), holdout_minutes=holdout_minutes,
                                calibrate_threshold=calibrate_threshold, freeze_modules=freeze_modules,
-                               source_free_ratio=source_free_ratio, max_epochs=max_epochs, lr=lr, seed=seed, model_version=model_version)
+                               source_free_ratio=source_free_ratio, max_epochs=max_epochs, lr=lr, seed=seed,
+                               model_version=model_version)
         result = run_finetune_job(spec)
     except (FinetuneJobError, MixtureError, RecordingError, DetectorError, GateFileError) as exc:
         err.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)

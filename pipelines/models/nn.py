@@ -11,7 +11,11 @@ All take windows float32 [batch, 6 joints, 5 steps × F] and return 2 logits [ba
   [6, out, in], one `bmm` per layer, BatchNorm over 6 × 15 channels), not a loop.
 - FC: the six modules replaced by fully connected layers of 90 units (same depth, 6 outputs).
 - CNN1D: four kernel-3 convolutions along the 5 time steps (channels = joints × features), then
-  one linear layer to the logits.
+  one linear layer to the logits. In training each convolution runs as one matmul with its banded
+  (Toeplitz) weight on time-major activations, and BatchNorm on the [batch·5, channels] view:
+  the same parameters and the same function as Conv1d → BatchNorm1d, ~2.3x faster on CPU, where
+  Conv1d and BatchNorm1d over a length-5 axis are slow. Evaluation (and the ONNX export) uses the
+  Conv1d layers.
 `NaiveMNN` (six nn.Sequential in a Python loop) exists only as the reference for tests and the
 training benchmark.
 """
@@ -245,6 +249,29 @@ class FC(nn.Module):
         return self.concat(h)
 
 
+def _band_selectors(steps: int = STEPS) -> torch.Tensor:
+    """Return S [3, steps, steps] with S[k, s, t] = 1 where input step s = output step t + k − 1."""
+    selectors = torch.zeros(3, steps, steps)
+    for k in range(3):
+        for t in range(steps):
+            if 0 <= t + k - 1 < steps:
+                selectors[k, t + k - 1, t] = 1.0
+    return selectors
+
+
+_BAND = _band_selectors()
+
+
+def banded_weight(weight: torch.Tensor) -> torch.Tensor:
+    """Return a kernel-3, padding-1 Conv1d weight [O, C, 3] as the matrix [5·C, 5·O] it applies.
+
+    Rows are (input step, channel), columns (output step, channel), both time-major, so that
+    conv1d(x)[:, o, t] = (x_time_major @ banded_weight)[:, t·O + o].
+    """
+    out, channels, _ = weight.shape
+    return torch.einsum("kst,ock->scto", _BAND.to(weight.dtype), weight).reshape(STEPS * channels, STEPS * out)
+
+
 class CNN1D(nn.Module):
     """1D-CNN (Park et al.): four kernel-3 convolutions along time (Conv → BatchNorm → ReLU), one linear."""
 
@@ -264,11 +291,28 @@ class CNN1D(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Return logits [batch, 2] for windows [batch, 6, 5F]; channels = joint × feature, length 5."""
         _check_windows(x, self.width)
+        if self.training:
+            return self._forward_banded(x)
         h = x.reshape(-1, N_JOINTS, STEPS, self.n_features).permute(0, 1, 3, 2)
         h = h.reshape(-1, N_JOINTS * self.n_features, STEPS)
         for conv, norm in zip(self.convs, self.norms, strict=True):
             h = F.relu(norm(conv(h)))
         return self.linear(h.flatten(1))
+
+    def _forward_banded(self, x: torch.Tensor) -> torch.Tensor:
+        """Training forward: each Conv1d as h [batch, 5·C] @ banded weight [5·C, 5·O], time-major."""
+        batch = x.shape[0]
+        h = x.view(batch, N_JOINTS, STEPS, self.n_features).transpose(1, 2).reshape(batch, -1)
+        for conv, norm in zip(self.convs, self.norms, strict=True):
+            out = conv.weight.shape[0]
+            z = torch.addmm(conv.bias.repeat(STEPS), h, banded_weight(conv.weight))
+            z = F.batch_norm(z.view(batch * STEPS, out), norm.running_mean, norm.running_var, norm.weight,
+                             norm.bias, True, norm.momentum, norm.eps)
+            norm.num_batches_tracked.add_(1)
+            h = F.relu(z).view(batch, -1)
+        channels = self.convs[-1].weight.shape[0]
+        weight = self.linear.weight.view(2, channels, STEPS).transpose(1, 2).reshape(2, -1)
+        return F.linear(h, weight, self.linear.bias)
 
     def forward_feature_major(self, h: torch.Tensor, input_affine: Affine | None = None) -> torch.Tensor:
         """Return logits [batch, 2] for windows laid out [6, 5F, batch], scaled by `input_affine` first."""

@@ -83,3 +83,26 @@ def test_same_seed_same_initial_weights():
     assert not torch.equal(a.modules_net[0].weight, c.modules_net[0].weight)
     cnn_a, cnn_b = build_network("cnn1d", 2, seed=1), build_network("cnn1d", 2, seed=1)
     assert torch.equal(cnn_a.convs[0].weight, cnn_b.convs[0].weight)
+
+
+def _cnn_reference(net: CNN1D, x: torch.Tensor) -> torch.Tensor:
+    """CNN1D forward through its nn.Conv1d and nn.BatchNorm1d layers (the textbook definition)."""
+    h = x.reshape(-1, 6, 5, net.n_features).permute(0, 1, 3, 2).reshape(len(x), -1, 5)
+    for conv, norm in zip(net.convs, net.norms, strict=True):
+        h = torch.relu(norm(conv(h)))
+    return net.linear(h.flatten(1))
+
+
+def test_cnn1d_banded_training_path_is_conv1d_batchnorm():
+    gen = torch.Generator().manual_seed(3)
+    fast, ref = (build_network("cnn1d", 4, seed=5).double() for _ in range(2))
+    for _ in range(2):  # two steps: outputs, gradients and running statistics must all agree
+        x = torch.randn(32, 6, 20, generator=gen, dtype=torch.float64) * 2 + 0.5
+        out_fast, out_ref = fast(x), _cnn_reference(ref, x)
+        torch.testing.assert_close(out_fast, out_ref, rtol=1e-10, atol=1e-12)
+        (out_fast ** 2).sum().backward()
+        (out_ref ** 2).sum().backward()
+    for (name, a), b in zip(fast.named_parameters(), ref.parameters(), strict=True):
+        torch.testing.assert_close(a.grad, b.grad, rtol=1e-9, atol=1e-11, msg=name)
+    for (name, a), b in zip(fast.named_buffers(), ref.buffers(), strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12, msg=name)
