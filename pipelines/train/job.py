@@ -2,9 +2,10 @@
 
 Entry point for the CLI and the fleet service: `run_finetune_job(spec)`. Steps: split the upload by
 time (the holdout is never trained on), mix source collisions at r_col (a number, or 'auto': a line
-search for the sensitivity of the baseline on its own units), fine-tune, optionally calibrate the
-unit's threshold on a calibration slice, evaluate on the holdouts, check the gates, and export
-`model.onnx` only when they pass. The verdict, resolved config, tries and curves are always written.
+search for the sensitivity of the baseline on its own units, capped at the gate's mean-DD limit),
+fine-tune, optionally calibrate the unit's threshold on a calibration slice, evaluate on the
+holdouts, check the gates, and export `model.onnx` only when they pass. The verdict, resolved
+config, tries and curves are always written.
 """
 
 from __future__ import annotations
@@ -179,15 +180,16 @@ def _check_disjoint(target: TimeSplit, source: TimeSplit) -> None:
 
 
 def _search(ctx: _Context, reference: dict[str, float | None]) -> tuple[NeuralDetector, list[Try]]:
-    """Line search over r_col: halve on false alarms, double when less sensitive than the reference."""
+    """Line search over r_col: halve on false alarms, double when less sensitive than the target."""
     ls, limit = ctx.spec.line_search, ctx.gates.false_positives.fpn_per_hour_upper95_max_cf
+    target = sensitivity_target(reference, ctx.gates, ls)
     ratio, tries, models = ls.start, [], []
     for index in range(ls.max_tries):
         model, attempt = ctx.run_try(ratio, index)
         tries.append(attempt)
         models.append(model)
         fp_ok = attempt.select_fpn_upper95_cf is not None and attempt.select_fpn_upper95_cf <= limit
-        sens_ok = _as_sensitive(attempt, reference, ls)
+        sens_ok = _as_sensitive(attempt, target)
         if fp_ok and sens_ok:
             break
         nxt = ratio / 2 if not fp_ok else ratio * 2
@@ -199,12 +201,24 @@ def _search(ctx: _Context, reference: dict[str, float | None]) -> tuple[NeuralDe
     return models[best], tries
 
 
-def _as_sensitive(attempt: Try, reference: dict[str, float | None], ls: LineSearch) -> bool:
+def sensitivity_target(reference: dict[str, float | None], gates: GateFile,
+                       ls: LineSearch) -> dict[str, float | None]:
+    """Return the mean DD (ms) and DF rate a try must reach on the held-out source collisions.
+
+    The baseline's own sensitivity within the tolerances, but never slower than the gate's mean-DD
+    limit: a try that matches a baseline slower than the gate would be chosen only to be rejected.
+    """
     ref_dd, ref_df = reference["dd_mean_ms"], reference["df_rate"]
+    gate_dd = gates.detection.dd_mean_ms_max
+    dd = gate_dd if ref_dd is None else min(ref_dd * (1 + ls.dd_tolerance), gate_dd)
+    return {"dd_mean_ms": dd, "df_rate": None if ref_df is None else ref_df + ls.df_tolerance}
+
+
+def _as_sensitive(attempt: Try, target: dict[str, float | None]) -> bool:
     if attempt.source_dd_mean_ms is None or attempt.source_df_rate is None:
         return False
-    dd_ok = ref_dd is None or attempt.source_dd_mean_ms <= ref_dd * (1 + ls.dd_tolerance)
-    df_ok = ref_df is None or attempt.source_df_rate <= ref_df + ls.df_tolerance
+    dd_ok = target["dd_mean_ms"] is None or attempt.source_dd_mean_ms <= target["dd_mean_ms"]
+    df_ok = target["df_rate"] is None or attempt.source_df_rate <= target["df_rate"]
     return dd_ok and df_ok
 
 
@@ -280,6 +294,9 @@ def run_finetune_job(spec: FinetuneJobSpec) -> FinetuneResult:
         raise FinetuneJobError(str(exc)) from None
     reference = _reference(ctx)
     model, tries = _train(ctx, reference)
+    if spec.collision_ratio == "auto":
+        target = sensitivity_target(reference, gates, spec.line_search)
+        reference = {**reference, **{f"target_{k}": v for k, v in target.items()}}
     threshold = gates.threshold
     if spec.calibrate_threshold:
         threshold = calibrate_threshold(model, ctx.target.select, gates, spec.fpn_target_per_hour)

@@ -1,0 +1,55 @@
+"""The automatic collision-ratio search: which ratios it tries and what it counts as sensitive enough.
+
+The fine-tuning runs are replaced by a table of measured outcomes per ratio: the search is a policy
+over those outcomes (halve on false alarms, double when slower than the target, stop when both pass),
+and the policy is what these tests pin.
+"""
+
+from types import SimpleNamespace
+
+from pipelines.acceptance.gates import load_gates
+from pipelines.train.job import LineSearch, Try, _search, sensitivity_target
+
+GATES = load_gates()  # mean DD limit 20 ms, FPn upper bound limit with CF from the default file
+FP_LIMIT = GATES.false_positives.fpn_per_hour_upper95_max_cf
+
+
+def _context(outcomes: dict[float, tuple[float, float]]):
+    """A job context whose try at ratio r measures (FPn upper bound /h, mean source DD ms) = outcomes[r]."""
+    def run_try(ratio: float, index: int):
+        fpn, dd = outcomes[ratio]
+        return f"model@{ratio}", Try(collision_ratio=ratio, target_windows=1000, collision_windows=int(1000 * ratio),
+                                     select_fpn_per_hour_cf=fpn, select_fpn_upper95_cf=fpn, source_df_rate=0.0,
+                                     source_dd_mean_ms=dd)
+    return SimpleNamespace(spec=SimpleNamespace(line_search=LineSearch()), gates=GATES, run_try=run_try)
+
+
+def test_target_is_the_baseline_within_tolerance_but_never_slower_than_the_gate():
+    ls = LineSearch()
+    fast = sensitivity_target({"dd_mean_ms": 10.0, "df_rate": 0.01}, GATES, ls)
+    assert fast["dd_mean_ms"] == 12.0 and abs(fast["df_rate"] - 0.03) < 1e-12
+    slow = sensitivity_target({"dd_mean_ms": 24.0, "df_rate": 0.0}, GATES, ls)
+    assert slow["dd_mean_ms"] == GATES.detection.dd_mean_ms_max
+
+
+def test_search_doubles_past_a_baseline_slower_than_the_gate():
+    # baseline 24 ms: a 27 ms try is within 20 % of it, but the gate needs 20 ms
+    outcomes = {0.025: (0.0, 27.0), 0.05: (0.0, 22.0), 0.1: (0.0, 19.0), 0.2: (0.0, 15.0)}
+    model, tries = _search(_context(outcomes), {"dd_mean_ms": 24.0, "df_rate": 0.0})
+    assert [t.collision_ratio for t in tries] == [0.025, 0.05, 0.1]
+    assert model == "model@0.1" and tries[-1].chosen
+
+
+def test_search_halves_on_false_alarms_and_keeps_the_passing_try():
+    outcomes = {0.025: (FP_LIMIT * 3, 10.0), 0.0125: (FP_LIMIT / 2, 11.0)}
+    model, tries = _search(_context(outcomes), {"dd_mean_ms": 10.0, "df_rate": 0.0})
+    assert [t.collision_ratio for t in tries] == [0.025, 0.0125]
+    assert model == "model@0.0125"
+
+
+def test_search_stops_when_no_ratio_can_pass_both_and_picks_the_fewest_false_alarms():
+    # more collisions raise false alarms before they reach the target: a halving would undo a doubling
+    outcomes = {0.025: (0.0, 30.0), 0.05: (FP_LIMIT * 2, 25.0)}
+    model, tries = _search(_context(outcomes), {"dd_mean_ms": 10.0, "df_rate": 0.0})
+    assert [t.collision_ratio for t in tries] == [0.025, 0.05]
+    assert model == "model@0.025" and sum(t.chosen for t in tries) == 1
