@@ -3,11 +3,12 @@
 Both train on the same in-memory Ver4 windows in this process (random batches by index_select, forward,
 cross-entropy, backward, fused Adam step) and are reported in samples/s with their ratio, for several
 batch sizes and torch thread counts; then the batched MNN through the Lightning loop of
-pipelines.train (its per-step overhead). Budget (DESIGN §6): ≥ 1 M samples/s on 2 cores for the
+pipelines.train (its per-step overhead), at the `fast` preset's batch (512, what every committed model
+trains with) and at 4096. At 512 a step is bound by per-op dispatch, not by arithmetic. Budget (DESIGN §6): ≥ 1 M samples/s on 2 cores for the
 batched MNN. For scale (issue 3): the authors' TensorFlow MNN ≈ 47 k/s on this kind of machine, a
 naive PyTorch one ≈ 210 k/s. Wall-clock times on a shared machine: the load average is printed.
 
-    .venv/bin/python benchmarks/bench_train.py [--windows 400000] [--threads 1 2] [--batch 1000 4096 8192]
+    .venv/bin/python benchmarks/bench_train.py [--windows 400000] [--threads 1 2] [--batch 512 1000 4096 8192]
 """
 
 from __future__ import annotations
@@ -71,7 +72,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--windows", type=int, default=400_000)
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
-    parser.add_argument("--batch", type=int, nargs="+", default=[1000, 4096, 8192])
+    parser.add_argument("--batch", type=int, nargs="+", default=[512, 1000, 4096, 8192])
     args = parser.parse_args()
     data = dataset(args.windows)
     print(f"MNN training, Ver4 (5 855 parameters), {args.windows} windows, float32, "
@@ -84,9 +85,12 @@ def main() -> None:
             naive = train_rate(NaiveMNN(4), data, batch)
             print(f"{threads:>7} {batch:>6} {fast:>12,.0f} {naive:>10,.0f} {fast / naive:>5.1f}x "
                   f"{fast / PAPER_TF:>8.1f}x")
+    preset = resolve_config().batch_size
     for threads in args.threads:
-        rate = lightning_rate(data, 4096, threads)
-        print(f"Lightning loop (pipelines.train), batch 4096, {threads} thread(s): {rate:,.0f} samples/s")
+        for batch in sorted({preset, 4096}):
+            rate = lightning_rate(data, batch, threads)
+            print(f"Lightning loop (pipelines.train), batch {batch}{' (the fast preset)' * (batch == preset)}, "
+                  f"{threads} thread(s): {rate:,.0f} samples/s")
     print(f"budget: >= {BUDGET:,.0f} samples/s on 2 cores for the batched MNN; "
           f"issue reference: naive PyTorch ~{PAPER_NAIVE:,.0f}/s, authors' TensorFlow ~{PAPER_TF:,.0f}/s")
 
