@@ -4,9 +4,10 @@ Both train on the same in-memory Ver4 windows in this process (random batches by
 cross-entropy, backward, fused Adam step) and are reported in samples/s with their ratio, for several
 batch sizes and torch thread counts; then the batched MNN through the Lightning loop of
 pipelines.train (its per-step overhead), at the `fast` preset's batch (512, what every committed model
-trains with) and at 4096. At 512 a step is bound by per-op dispatch, not by arithmetic. Budget (DESIGN §6): ≥ 1 M samples/s on 2 cores for the
-batched MNN. For scale (issue 3): the authors' TensorFlow MNN ≈ 47 k/s on this kind of machine, a
-naive PyTorch one ≈ 210 k/s. Wall-clock times on a shared machine: the load average is printed.
+trains with) and at 4096. At 512 a step is bound by per-op dispatch, not by arithmetic.
+Budget (DESIGN §6): ≥ 1 M samples/s on 2 cores for the batched MNN. For scale (issue 3): the
+authors' TensorFlow MNN ≈ 47 k/s on this kind of machine, a naive PyTorch one ≈ 210 k/s.
+Wall-clock times on a shared machine: the load average is printed.
 
     .venv/bin/python benchmarks/bench_train.py [--windows 400000] [--threads 1 2] [--batch 512 1000 4096 8192]
 """

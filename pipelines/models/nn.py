@@ -13,7 +13,7 @@ All take windows float32 [batch, 6 joints, 5 steps × F] and return 2 logits [ba
 - CNN1D: four kernel-3 convolutions along the 5 time steps (channels = joints × features), then
   one linear layer to the logits. In training each convolution runs as one matmul with its banded
   (Toeplitz) weight on time-major activations, and BatchNorm on the [batch·5, channels] view:
-  the same parameters and the same function as Conv1d → BatchNorm1d, ~2.3x faster on CPU, where
+  the same parameters and the same function as Conv1d → BatchNorm1d, ~2.2x faster on CPU, where
   Conv1d and BatchNorm1d over a length-5 axis are slow. Evaluation (and the ONNX export) uses the
   Conv1d layers.
 `NaiveMNN` (six nn.Sequential in a Python loop) exists only as the reference for tests and the
