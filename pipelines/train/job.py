@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 import shutil
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -179,10 +179,9 @@ def _check_disjoint(target: TimeSplit, source: TimeSplit) -> None:
             raise FinetuneJobError("a held-out slice has the same content as a training slice; refusing to run")
 
 
-def _search(ctx: _Context, reference: dict[str, float | None]) -> tuple[NeuralDetector, list[Try]]:
-    """Line search over r_col: halve on false alarms, double when less sensitive than the target."""
+def _search(ctx: _Context, target: SensitivityTarget) -> tuple[NeuralDetector, list[Try]]:
+    """Line search over r_col: halve on false alarms, double when less sensitive than `target`."""
     ls, limit = ctx.spec.line_search, ctx.gates.false_positives.fpn_per_hour_upper95_max_cf
-    target = sensitivity_target(reference, ctx.gates, ls)
     ratio, tries, models = ls.start, [], []
     for index in range(ls.max_tries):
         model, attempt = ctx.run_try(ratio, index)
@@ -201,8 +200,14 @@ def _search(ctx: _Context, reference: dict[str, float | None]) -> tuple[NeuralDe
     return models[best], tries
 
 
-def sensitivity_target(reference: dict[str, float | None], gates: GateFile,
-                       ls: LineSearch) -> dict[str, float | None]:
+class SensitivityTarget(NamedTuple):
+    """What a try must reach on the held-out source collisions: mean DD (ms) and DF rate (None: any)."""
+
+    dd_mean_ms: float
+    df_rate: float | None
+
+
+def sensitivity_target(reference: dict[str, float | None], gates: GateFile, ls: LineSearch) -> SensitivityTarget:
     """Return the mean DD (ms) and DF rate a try must reach on the held-out source collisions.
 
     The baseline's own sensitivity within the tolerances, but never slower than the gate's mean-DD
@@ -211,14 +216,14 @@ def sensitivity_target(reference: dict[str, float | None], gates: GateFile,
     ref_dd, ref_df = reference["dd_mean_ms"], reference["df_rate"]
     gate_dd = gates.detection.dd_mean_ms_max
     dd = gate_dd if ref_dd is None else min(ref_dd * (1 + ls.dd_tolerance), gate_dd)
-    return {"dd_mean_ms": dd, "df_rate": None if ref_df is None else ref_df + ls.df_tolerance}
+    return SensitivityTarget(dd, None if ref_df is None else ref_df + ls.df_tolerance)
 
 
-def _as_sensitive(attempt: Try, target: dict[str, float | None]) -> bool:
+def _as_sensitive(attempt: Try, target: SensitivityTarget) -> bool:
     if attempt.source_dd_mean_ms is None or attempt.source_df_rate is None:
         return False
-    dd_ok = target["dd_mean_ms"] is None or attempt.source_dd_mean_ms <= target["dd_mean_ms"]
-    df_ok = target["df_rate"] is None or attempt.source_df_rate <= target["df_rate"]
+    dd_ok = attempt.source_dd_mean_ms <= target.dd_mean_ms
+    df_ok = target.df_rate is None or attempt.source_df_rate <= target.df_rate
     return dd_ok and df_ok
 
 
@@ -253,9 +258,9 @@ def _reference(ctx: _Context) -> dict[str, float | None]:
     return {"dd_mean_ms": report.detection_delay_ms.mean, "df_rate": report.df_rate}
 
 
-def _train(ctx: _Context, reference: dict[str, float | None]) -> tuple[NeuralDetector, list[Try]]:
-    if ctx.spec.collision_ratio == "auto":
-        return _search(ctx, reference)
+def _train(ctx: _Context, target: SensitivityTarget | None) -> tuple[NeuralDetector, list[Try]]:
+    if target is not None:
+        return _search(ctx, target)
     model, attempt = ctx.run_try(float(ctx.spec.collision_ratio), 0)
     attempt.chosen = True
     return model, [attempt]
@@ -293,10 +298,10 @@ def run_finetune_job(spec: FinetuneJobSpec) -> FinetuneResult:
     except MixtureError as exc:
         raise FinetuneJobError(str(exc)) from None
     reference = _reference(ctx)
-    model, tries = _train(ctx, reference)
-    if spec.collision_ratio == "auto":
-        target = sensitivity_target(reference, gates, spec.line_search)
-        reference = {**reference, **{f"target_{k}": v for k, v in target.items()}}
+    target = sensitivity_target(reference, gates, spec.line_search) if spec.collision_ratio == "auto" else None
+    model, tries = _train(ctx, target)
+    if target is not None:
+        reference = {**reference, "target_dd_mean_ms": target.dd_mean_ms, "target_df_rate": target.df_rate}
     threshold = gates.threshold
     if spec.calibrate_threshold:
         threshold = calibrate_threshold(model, ctx.target.select, gates, spec.fpn_target_per_hour)

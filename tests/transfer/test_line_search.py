@@ -8,7 +8,7 @@ and the policy is what these tests pin.
 from types import SimpleNamespace
 
 from pipelines.acceptance.gates import load_gates
-from pipelines.train.job import LineSearch, Try, _search, sensitivity_target
+from pipelines.train.job import LineSearch, SensitivityTarget, Try, _search, sensitivity_target
 
 GATES = load_gates()  # mean DD limit 20 ms, FPn upper bound limit with CF from the default file
 FP_LIMIT = GATES.false_positives.fpn_per_hour_upper95_max_cf
@@ -24,25 +24,29 @@ def _context(outcomes: dict[float, tuple[float, float]]):
     return SimpleNamespace(spec=SimpleNamespace(line_search=LineSearch()), gates=GATES, run_try=run_try)
 
 
+def _target(baseline_dd_ms: float) -> SensitivityTarget:
+    return sensitivity_target({"dd_mean_ms": baseline_dd_ms, "df_rate": 0.0}, GATES, LineSearch())
+
+
 def test_target_is_the_baseline_within_tolerance_but_never_slower_than_the_gate():
     ls = LineSearch()
     fast = sensitivity_target({"dd_mean_ms": 10.0, "df_rate": 0.01}, GATES, ls)
-    assert fast["dd_mean_ms"] == 12.0 and abs(fast["df_rate"] - 0.03) < 1e-12
+    assert fast.dd_mean_ms == 12.0 and abs(fast.df_rate - 0.03) < 1e-12
     slow = sensitivity_target({"dd_mean_ms": 24.0, "df_rate": 0.0}, GATES, ls)
-    assert slow["dd_mean_ms"] == GATES.detection.dd_mean_ms_max
+    assert slow.dd_mean_ms == GATES.detection.dd_mean_ms_max
 
 
 def test_search_doubles_past_a_baseline_slower_than_the_gate():
     # baseline 24 ms: a 27 ms try is within 20 % of it, but the gate needs 20 ms
     outcomes = {0.025: (0.0, 27.0), 0.05: (0.0, 22.0), 0.1: (0.0, 19.0), 0.2: (0.0, 15.0)}
-    model, tries = _search(_context(outcomes), {"dd_mean_ms": 24.0, "df_rate": 0.0})
+    model, tries = _search(_context(outcomes), _target(24.0))
     assert [t.collision_ratio for t in tries] == [0.025, 0.05, 0.1]
     assert model == "model@0.1" and tries[-1].chosen
 
 
 def test_search_halves_on_false_alarms_and_keeps_the_passing_try():
     outcomes = {0.025: (FP_LIMIT * 3, 10.0), 0.0125: (FP_LIMIT / 2, 11.0)}
-    model, tries = _search(_context(outcomes), {"dd_mean_ms": 10.0, "df_rate": 0.0})
+    model, tries = _search(_context(outcomes), _target(10.0))
     assert [t.collision_ratio for t in tries] == [0.025, 0.0125]
     assert model == "model@0.0125"
 
@@ -50,6 +54,6 @@ def test_search_halves_on_false_alarms_and_keeps_the_passing_try():
 def test_search_stops_when_no_ratio_can_pass_both_and_picks_the_fewest_false_alarms():
     # more collisions raise false alarms before they reach the target: a halving would undo a doubling
     outcomes = {0.025: (0.0, 30.0), 0.05: (FP_LIMIT * 2, 25.0)}
-    model, tries = _search(_context(outcomes), {"dd_mean_ms": 10.0, "df_rate": 0.0})
+    model, tries = _search(_context(outcomes), _target(10.0))
     assert [t.collision_ratio for t in tries] == [0.025, 0.05]
     assert model == "model@0.025" and sum(t.chosen for t in tries) == 1
