@@ -15,7 +15,7 @@ import shutil
 from pathlib import Path
 from typing import Any, Literal, NamedTuple
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from pipelines.acceptance.gates import GateFile, GateVerdict, check_gates, load_gates
 from pipelines.atomic import write_json_atomic
@@ -50,9 +50,18 @@ class LineSearch(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
     start: float = Field(0.025, gt=0)
+    min_ratio: float = Field(0.003125, gt=0, description="never halves below this (the paper's sweep: 0.3125 %)")
+    max_ratio: float = Field(0.1, gt=0, description="never doubles above this (the paper's sweep: 10 %)")
     max_tries: int = Field(5, ge=1, le=12)
     dd_tolerance: float = Field(0.2, ge=0, description="mean DD may exceed the reference by this share")
     df_tolerance: float = Field(0.02, ge=0, description="DF rate may exceed the reference by this much")
+
+    @model_validator(mode="after")
+    def _start_in_range(self) -> LineSearch:
+        if not self.min_ratio <= self.start <= self.max_ratio:
+            raise ValueError(f"the first collision ratio {self.start:g} is outside "
+                             f"[{self.min_ratio:g}, {self.max_ratio:g}]")
+        return self
 
 
 class FinetuneJobSpec(BaseModel):
@@ -180,7 +189,11 @@ def _check_disjoint(target: TimeSplit, source: TimeSplit) -> None:
 
 
 def _search(ctx: _Context, target: SensitivityTarget) -> tuple[NeuralDetector, list[Try]]:
-    """Line search over r_col: halve on false alarms, double when less sensitive than `target`."""
+    """Line search over r_col: halve on false alarms, double when less sensitive than `target`.
+
+    It stays within [min_ratio, max_ratio] (the paper's sweep, 0.3125–10 %): beyond 10 % the
+    mixture is mostly source collisions, and on the twin more of them no longer shortens the delay.
+    """
     ls, limit = ctx.spec.line_search, ctx.gates.false_positives.fpn_per_hour_upper95_max_cf
     ratio, tries, models = ls.start, [], []
     for index in range(ls.max_tries):
@@ -192,7 +205,8 @@ def _search(ctx: _Context, target: SensitivityTarget) -> tuple[NeuralDetector, l
         if fp_ok and sens_ok:
             break
         nxt = ratio / 2 if not fp_ok else ratio * 2
-        if (not fp_ok and not sens_ok) or any(abs(t.collision_ratio - nxt) < 1e-12 for t in tries):
+        if ((not fp_ok and not sens_ok) or not ls.min_ratio <= nxt <= ls.max_ratio
+                or any(abs(t.collision_ratio - nxt) < 1e-12 for t in tries)):
             break
         ratio = nxt
     best = _choose(tries, limit)

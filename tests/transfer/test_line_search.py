@@ -7,6 +7,9 @@ and the policy is what these tests pin.
 
 from types import SimpleNamespace
 
+import pytest
+from pydantic import ValidationError
+
 from pipelines.acceptance.gates import load_gates
 from pipelines.train.job import LineSearch, SensitivityTarget, Try, _search, sensitivity_target
 
@@ -57,3 +60,23 @@ def test_search_stops_when_no_ratio_can_pass_both_and_picks_the_fewest_false_ala
     model, tries = _search(_context(outcomes), _target(10.0))
     assert [t.collision_ratio for t in tries] == [0.025, 0.05]
     assert model == "model@0.025" and sum(t.chosen for t in tries) == 1
+
+
+def test_search_never_doubles_past_the_sweeps_top_ratio():
+    # on the twin more collisions stop shortening the delay: the search ends at 10 %, not at 40 %
+    outcomes = {r: (0.0, 23.0) for r in (0.025, 0.05, 0.1, 0.2, 0.4)}
+    _, tries = _search(_context(outcomes), _target(24.0))
+    assert [t.collision_ratio for t in tries] == [0.025, 0.05, 0.1]
+    assert max(t.collision_ratio for t in tries) == LineSearch().max_ratio
+
+
+def test_search_never_halves_below_the_sweeps_bottom_ratio():
+    ratios = [0.025 / 2**k for k in range(5)]  # 2.5 % … 0.15625 %
+    outcomes = {r: (FP_LIMIT * 2, 5.0) for r in ratios}
+    _, tries = _search(_context(outcomes), _target(10.0))
+    assert [t.collision_ratio for t in tries] == ratios[:4]  # stops at 0.3125 %
+
+
+def test_a_first_ratio_outside_the_range_is_refused():
+    with pytest.raises(ValidationError, match="outside"):
+        LineSearch(start=0.2)
