@@ -6,6 +6,10 @@ baseline directory (`fleet train ... --out runs/baseline_2src`). Prints the job'
 the time to merely read the same recordings measured in this process, and the gate verdict.
 
     .venv/bin/python benchmarks/bench_finetune.py [--data data/transfer] [--baseline runs/baseline_2src]
+        [--collision-ratio 0.025|auto]
+
+With 'auto' the job runs one fine-tuning per ratio the line search tries, so its wall time is about
+that many times the fixed-ratio job's: the line reports how many it ran.
 """
 
 from __future__ import annotations
@@ -37,7 +41,9 @@ def main() -> None:
     parser.add_argument("--data", type=Path, default=Path("data/transfer"))
     parser.add_argument("--baseline", type=Path, default=Path("runs/baseline_2src"))
     parser.add_argument("--epochs", type=int, default=20)
+    parser.add_argument("--collision-ratio", default="0.025", help="a ratio, or 'auto' for the line search")
     args = parser.parse_args()
+    ratio = args.collision_ratio if args.collision_ratio == "auto" else float(args.collision_ratio)
     torch.set_num_threads(1)
     upload = files(args.data, "target", "upload", "free_motion")
     # the pool the baseline never trained on (the gates refuse its training collisions as evidence)
@@ -50,14 +56,17 @@ def main() -> None:
     read_s = time.perf_counter() - t0
     with tempfile.TemporaryDirectory() as tmp:
         spec = FinetuneJobSpec(baseline=args.baseline, target=upload, source_collisions=sources,
-                               out=Path(tmp) / "job", max_epochs=args.epochs)
+                               out=Path(tmp) / "job", max_epochs=args.epochs,
+                               collision_ratio=ratio)
         t0 = time.perf_counter()
         result = run_finetune_job(spec)
         job_s = time.perf_counter() - t0
     print(f"target upload {minutes:.1f} min at 1 kHz in {len(upload)} files, {len(sources)} source collision files; "
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
     print(f"reading all inputs once: {read_s:6.1f} s")
-    print(f"fine-tune job ({args.epochs} epochs, r_col {result.collision_ratio:g}): {job_s:6.1f} s = "
+    tried = ", ".join(f"{t.collision_ratio:g}" for t in result.tries)
+    print(f"fine-tune job ({args.epochs} epochs, r_col {args.collision_ratio}; {len(result.tries)} "
+          f"training run(s) at r_col {tried}, chose {result.collision_ratio:g}): {job_s:6.1f} s = "
           f"{job_s / read_s:.1f}x the read time, {job_s / BUDGET_S:.2f}x the {BUDGET_S:g} s budget "
           f"({'met' if job_s <= BUDGET_S else 'NOT met'})")
     print(f"verdict: {result.verdict.summary()}")
