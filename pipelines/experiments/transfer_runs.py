@@ -199,11 +199,25 @@ class JobRequest:
         self.seed, self.options = int(seed), dict(options)
 
     def folder(self, work: Path, baseline_key: str, data_key: str) -> Path:
-        """Return the job folder (hash of baseline, data, ratio, calibration, seed and job options)."""
+        """Return the job folder (hash of baseline, data, ratio, calibration, seed and job options).
+
+        The options the experiment leaves at the job's defaults are part of the hash as the current
+        code resolves them: a changed default (e.g. the line search's range) is a new job, not a hit.
+        """
         key = _digest({"baseline": baseline_key, "data": data_key, "r_col": self.collision_ratio,
-                       "calibrate": self.calibrate, "seed": self.seed, "options": self.options, "version": 1})
+                       "calibrate": self.calibrate, "seed": self.seed, "options": self.options,
+                       "defaults": _job_defaults(), "version": 2})
         tag = "auto" if self.collision_ratio == "auto" else f"r{float(self.collision_ratio):g}"
         return Path(work) / "jobs" / f"{tag}{'-cal' if self.calibrate else ''}-s{self.seed}-{key}"
+
+
+def _job_defaults() -> dict[str, Any]:
+    """Return every optional FinetuneJobSpec field at its current default, JSON-ready."""
+    from pipelines.train.job import FinetuneJobSpec
+
+    values = {name: field.get_default(call_default_factory=True)
+              for name, field in FinetuneJobSpec.model_fields.items() if not field.is_required()}
+    return {name: v.model_dump() if hasattr(v, "model_dump") else v for name, v in values.items()}
 
 
 def run_job(request: JobRequest, folder: Path, baseline_dir: Path, upload: Sequence[FleetFile],

@@ -221,3 +221,22 @@ def test_render_only_rewrites_the_markdown_from_the_json(tmp_path: Path) -> None
     text = (tmp_path / "transfer.md").read_text()
     assert "| Unit 1 | 142.5 | `SRC-1` (unit 1, source) | 0/60 | 12.0 | 1.0 |" in text
     assert "target 90.0 vs its source unit(s) 1.0 (90.0×)" in text
+
+
+def test_a_job_is_cached_under_every_option_the_job_resolves(tmp_path: Path,
+                                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    # a job's folder is its cache: an option left at the job's default is part of the key as the code
+    # resolves it, so that changing a default (e.g. the line search's range) cannot reuse a stale job
+    from pipelines.experiments.transfer_runs import JobRequest, _job_defaults
+    from pipelines.train.job import FinetuneJobSpec
+
+    defaults = _job_defaults()
+    optional = {n for n, f in FinetuneJobSpec.model_fields.items() if not f.is_required()}
+    assert set(defaults) == optional and defaults["line_search"]["max_ratio"] == 0.1
+    request = JobRequest("auto", "auto", calibrate_threshold=True, seed=0, options={"max_epochs": 2})
+    folder = request.folder(tmp_path, "baseline-key", "data-key")
+    assert folder == request.folder(tmp_path, "baseline-key", "data-key")
+    other = JobRequest("auto", "auto", calibrate_threshold=True, seed=0, options={"max_epochs": 3})
+    assert other.folder(tmp_path, "baseline-key", "data-key") != folder
+    monkeypatch.setattr(FinetuneJobSpec.model_fields["holdout_minutes"], "default", 12.0)  # a new default
+    assert request.folder(tmp_path, "baseline-key", "data-key") != folder
