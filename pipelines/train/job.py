@@ -2,10 +2,10 @@
 
 Entry point for the CLI and the fleet service: `run_finetune_job(spec)`. Steps: split the upload by
 time (the holdout is never trained on), mix source collisions at r_col (a number, or 'auto': a line
-search for the sensitivity of the baseline on its own units, capped at the gate's mean-DD limit),
-fine-tune, optionally calibrate the unit's threshold on a calibration slice, evaluate on the
-holdouts, check the gates, and export `model.onnx` only when they pass. The verdict, resolved
-config, tries and curves are always written.
+search within 0.3125–10 % for the sensitivity of the baseline on its own units, capped at the
+gate's mean-DD limit), fine-tune, optionally calibrate the unit's threshold on a calibration slice,
+evaluate on the holdouts, check the gates, and export `model.onnx` only when they pass. The
+verdict, resolved config, tries and curves are always written.
 """
 
 from __future__ import annotations

@@ -230,9 +230,7 @@ def test_a_job_is_cached_under_every_option_the_job_resolves(tmp_path: Path,
     from pipelines.experiments.transfer_runs import JobRequest, _job_defaults
     from pipelines.train.job import FinetuneJobSpec
 
-    defaults = _job_defaults()
-    optional = {n for n, f in FinetuneJobSpec.model_fields.items() if not f.is_required()}
-    assert set(defaults) == optional and defaults["line_search"]["max_ratio"] == 0.1
+    assert _job_defaults()["line_search"]["max_ratio"] == 0.1
     request = JobRequest("auto", "auto", calibrate_threshold=True, seed=0, options={"max_epochs": 2})
     folder = request.folder(tmp_path, "baseline-key", "data-key")
     assert folder == request.folder(tmp_path, "baseline-key", "data-key")

@@ -5,6 +5,7 @@ import pytest
 from typer.testing import CliRunner
 
 from fleet.cli import app
+from pipelines.acceptance.gates import load_gates
 from pipelines.evaluate import evaluate_many
 from pipelines.export import load_onnx_detector, score_recording_onnx
 from pipelines.models import load_detector
@@ -111,11 +112,12 @@ def test_baseline_must_be_a_neural_detector(transfer_data, tmp_path):
 def test_auto_collision_ratio_reports_each_try_and_the_target_it_searched_for(transfer_data, tmp_path):
     from pipelines.train.job import LineSearch
 
-    spec = _spec(transfer_data, tmp_path, gates=_gates(tmp_path), collision_ratio="auto",
+    gates = _gates(tmp_path)
+    spec = _spec(transfer_data, tmp_path, gates=gates, collision_ratio="auto",
                  select_minutes=1.0, line_search=LineSearch(max_tries=2))
     result = run_finetune_job(spec)
-    ref = result.reference
-    expected = 10000.0 if ref["dd_mean_ms"] is None else min(ref["dd_mean_ms"] * 1.2, 10000.0)
+    ref, limit = result.reference, load_gates(gates).detection.dd_mean_ms_max
+    expected = limit if ref["dd_mean_ms"] is None else min(ref["dd_mean_ms"] * 1.2, limit)
     assert ref["target_dd_mean_ms"] == pytest.approx(expected)
     assert 1 <= len(result.tries) <= 2 and sum(t.chosen for t in result.tries) == 1
     assert result.collision_ratio == next(t.collision_ratio for t in result.tries if t.chosen)
