@@ -1,10 +1,11 @@
 """MNN training throughput: the batched MNN (one bmm per layer) vs six nn.Sequential in a loop.
 
-Both train on the same in-memory Ver4 windows in this process (random batches by index_select, forward,
-cross-entropy, backward, fused Adam step) and are reported in samples/s with their ratio, for several
-batch sizes and torch thread counts; then the batched MNN through the Lightning loop of
-pipelines.train (its per-step overhead), at the `fast` preset's batch (512, what every committed model
-trains with) and at 4096. At 512 a step is bound by per-op dispatch, not by arithmetic.
+All train on the same in-memory Ver4 windows in this process (random batches by index_select, forward,
+cross-entropy, backward, fused Adam step) and are reported in samples/s with their ratios, for several
+batch sizes and torch thread counts: the batched MNN as it trains (BatchNorm and dL/dW in the C
+kernels of pipelines.models.native), the same network on its torch BatchNorm path, and the naive one;
+then the batched MNN through the Lightning loop of pipelines.train (its per-step overhead), at the
+`fast` preset's batch (512, what every committed model trains with) and at 4096. At 512 a step is bound by per-op dispatch, not by arithmetic.
 Budget (DESIGN §6): ≥ 1 M samples/s on 2 cores for the batched MNN. For scale (issue 3): the
 authors' TensorFlow MNN ≈ 47 k/s on this kind of machine, a naive PyTorch one ≈ 210 k/s.
 Wall-clock times on a shared machine: the load average is printed.
@@ -22,6 +23,7 @@ import lightning.pytorch as pl
 import torch
 import torch.nn.functional as F
 
+from pipelines.models import native
 from pipelines.models.nn import NaiveMNN, build_network
 from pipelines.train import ClassifierModule, TensorBatches, WindowSet, resolve_config, training_context
 
@@ -76,16 +78,20 @@ def main() -> None:
     parser.add_argument("--batch", type=int, nargs="+", default=[512, 1000, 4096, 8192])
     args = parser.parse_args()
     data = dataset(args.windows)
-    print(f"MNN training, Ver4 (5 855 parameters), {args.windows} windows, float32, "
+    kernels = "C kernels" if native.kernels() is not None else "C kernels UNAVAILABLE (torch path)"
+    print(f"MNN training, Ver4 (5 855 parameters), {args.windows} windows, float32, {kernels}, "
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
-    print(f"{'threads':>7} {'batch':>6} {'batched /s':>12} {'naive /s':>10} {'ratio':>6} {'vs TF 47k':>9}")
+    print(f"{'threads':>7} {'batch':>6} {'batched /s':>12} {'torch BN /s':>12} {'naive /s':>10} "
+          f"{'vs torch BN':>11} {'vs naive':>8} {'vs TF 47k':>9}")
     for threads in args.threads:
         torch.set_num_threads(threads)
         for batch in args.batch:
             fast = train_rate(build_network("mnn", 4), data, batch)
+            with native.disabled():
+                torch_bn = train_rate(build_network("mnn", 4), data, batch)
             naive = train_rate(NaiveMNN(4), data, batch)
-            print(f"{threads:>7} {batch:>6} {fast:>12,.0f} {naive:>10,.0f} {fast / naive:>5.1f}x "
-                  f"{fast / PAPER_TF:>8.1f}x")
+            print(f"{threads:>7} {batch:>6} {fast:>12,.0f} {torch_bn:>12,.0f} {naive:>10,.0f} "
+                  f"{fast / torch_bn:>10.2f}x {fast / naive:>7.1f}x {fast / PAPER_TF:>8.1f}x")
     preset = resolve_config().batch_size
     for threads in args.threads:
         for batch in sorted({preset, 4096}):

@@ -29,6 +29,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from pipelines.models import native
+
 N_JOINTS = 6
 HIDDEN = 15
 STEPS = 5
@@ -86,6 +88,37 @@ class _LinearBatchNormTrain(torch.autograd.Function):
         return d_h, d_w, d_gamma, d_beta, None, None
 
 
+class _LinearBatchNormNative(torch.autograd.Function):
+    """The same step as `_LinearBatchNormTrain`, with BatchNorm and dL/dW in the C kernels of `native`.
+
+    Forward: z = W h (bmm), then one kernel call (normalize, γ, β, ReLU, running statistics: the
+    latter as JointLinearBN.forward does on the torch path). Backward: one kernel call for dL/dz,
+    dL/dW, dL/dγ, dL/dβ, and one bmm for dL/dh. The Linear bias gets no gradient (BatchNorm cancels it).
+    """
+
+    @staticmethod
+    def forward(ctx: Any, h: torch.Tensor, weight: torch.Tensor, gamma: torch.Tensor, beta: torch.Tensor,
+                layer: JointLinearBN, library: Any) -> torch.Tensor:
+        joints, _, batch = h.shape
+        z = torch.bmm(weight, h).view(-1, batch)
+        y, mean, _var, rstd = native.bn_forward(library, z, gamma, beta, layer.bias.detach(), layer.relu, layer.eps,
+                                                layer.momentum, layer.running_mean, layer.running_var)
+        ctx.save_for_backward(h, weight, z, y, mean, rstd, gamma)
+        ctx.library, ctx.relu = library, layer.relu
+        return y.view(joints, -1, batch)
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx: Any, grad_y: torch.Tensor) -> tuple[Any, ...]:
+        h, weight, z, y, mean, rstd, gamma = ctx.saved_tensors
+        grad = grad_y.reshape(z.shape).contiguous()
+        dz, d_w, d_gamma, d_beta = native.lbn_backward(ctx.library, h, z, y, mean, rstd, gamma, grad, ctx.relu)
+        d_h = None
+        if ctx.needs_input_grad[0]:
+            d_h = torch.bmm(weight.transpose(1, 2), dz.view(h.shape[0], -1, h.shape[2]))
+        return d_h, d_w, d_gamma, d_beta, None, None
+
+
 class BatchedLinear(nn.Module):
     """J independent Linear layers as one bmm: h [J, in, batch] → W h + b, [J, out, batch]."""
 
@@ -133,6 +166,10 @@ class JointLinearBN(BatchedLinear):
         batch = h.shape[-1]
         if batch < 2:
             raise ValueError("BatchNorm needs at least 2 windows per training batch")
+        library = native.kernels()
+        if library is not None and h.dtype == torch.float32 and h.device.type == "cpu":
+            self.num_batches_tracked += 1
+            return _LinearBatchNormNative.apply(h, self.weight, self.bn_weight, self.bn_bias, self, library)
         y, mean, var = _LinearBatchNormTrain.apply(h, self.weight, self.bn_weight, self.bn_bias, self.relu,
                                                    self.eps)
         with torch.no_grad():
