@@ -46,6 +46,8 @@ def finetune_cmd(
                                             help="source free-motion windows per target window (0 = the paper)"),
     max_epochs: int = typer.Option(20, "--max-epochs", min=1),
     lr: float = typer.Option(2e-4, "--lr", help="fine-tuning learning rate"),
+    batch_size: int = typer.Option(512, "--batch-size", min=2, help="windows per fine-tuning step"),
+    threads: int = typer.Option(1, "--threads", min=1, help="torch CPU threads while fine-tuning"),
     seed: int = typer.Option(0, "--seed"),
     model_version: str = typer.Option("candidate", "--model-version", help="written into the ONNX metadata"),
 ) -> None:
@@ -55,7 +57,8 @@ def finetune_cmd(
         spec = FinetuneJobSpec(baseline=baseline, target=target, source_collisions=source_collisions, out=out,
                                gates=gates, collision_ratio=_ratio(collision_ratio), holdout_minutes=holdout_minutes,
                                calibrate_threshold=calibrate_threshold, freeze_modules=freeze_modules,
-                               source_free_ratio=source_free_ratio, max_epochs=max_epochs, lr=lr, seed=seed,
+                               source_free_ratio=source_free_ratio, max_epochs=max_epochs, lr=lr,
+                               batch_size=batch_size, threads=threads, seed=seed,
                                model_version=model_version)
         result = run_finetune_job(spec)
     except (FinetuneJobError, MixtureError, RecordingError, DetectorError, GateFileError) as exc:

@@ -87,6 +87,8 @@ class FinetuneJobSpec(BaseModel):
     freeze_modules: bool = False
     lr: float = Field(2e-4, gt=0)
     max_epochs: int = Field(20, ge=1)
+    batch_size: int = Field(512, ge=2, description="fine-tuning batch (windows per Adam step)")
+    threads: int | None = Field(1, ge=1, description="torch threads while fine-tuning; None keeps the process's")
     seed: int = 0
     model_version: str = "candidate"
 
@@ -159,7 +161,8 @@ class _Context:
         mixture = mix(self.free, self.collisions, ratio, spec.seed, self.source_free, spec.source_free_ratio)
         detector, _ = finetune_network(self.baseline, mixture, self.spec.out / "tries" / f"{index:02d}",
                                        seed=spec.seed, freeze_modules=spec.freeze_modules, lr=spec.lr,
-                                       max_epochs=spec.max_epochs)
+                                       max_epochs=spec.max_epochs, batch_size=spec.batch_size,
+                                       num_threads=spec.threads)
         source = _evaluate(detector, self.source.holdout, self.gates, self.gates.threshold)
         select = _evaluate(detector, self.target.select, self.gates, self.gates.threshold) \
             if self.target.select else None
@@ -365,7 +368,8 @@ def manifest_extra(result: FinetuneResult, spec: FinetuneJobSpec, parent: tuple[
         "hyperparameters": {"r_col": result.collision_ratio, "learning_rate": spec.lr, "epochs": spec.max_epochs,
                             "seed": spec.seed, "extra": {"freeze_modules": spec.freeze_modules,
                                                          "holdout_minutes": spec.holdout_minutes,
-                                                         "source_free_ratio": spec.source_free_ratio}},
+                                                         "source_free_ratio": spec.source_free_ratio,
+                                                         "batch_size": spec.batch_size}},
         "description": f"fine-tuned from {spec.baseline} on {len(spec.target)} target recording(s)"}
     if parent is not None:
         extra["parent"] = {"name": parent[0], "version": parent[1]}

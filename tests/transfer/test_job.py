@@ -88,9 +88,12 @@ def test_cli_exit_codes(transfer_data, tmp_path):
             "--holdout-minutes", "1", "--max-epochs", "1", "--gates", str(_gates(tmp_path))]
     base += [x for p in transfer_data.target_upload for x in ("--target", str(p))]
     base += [x for p in transfer_data.source_pool for x in ("--source-collisions", str(p))]
-    ok = runner.invoke(app, base)
+    ok = runner.invoke(app, base + ["--batch-size", "64", "--threads", "1"])
     assert ok.exit_code == 0, ok.output
-    assert json.loads((tmp_path / "cli" / "manifest_extra.json").read_text())["hyperparameters"]["r_col"] == 0.025
+    hyper = json.loads((tmp_path / "cli" / "manifest_extra.json").read_text())["hyperparameters"]
+    assert hyper["r_col"] == 0.025 and hyper["extra"]["batch_size"] == 64
+    trained = load_detector(tmp_path / "cli" / "detector").training_config["finetune"]["config"]
+    assert (trained["batch_size"], trained["num_threads"]) == (64, 1)
     bad = runner.invoke(app, base + ["--holdout-minutes", "60"])
     assert bad.exit_code == 2 and "leaves 0.0 min to train on" in bad.output
     bad_ratio = runner.invoke(app, base + ["--collision-ratio", "lots"])
