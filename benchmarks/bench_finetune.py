@@ -9,7 +9,8 @@ the time to merely read the same recordings measured in this process, and the ga
         [--collision-ratio 0.025|auto]
 
 With 'auto' the job runs one fine-tuning per ratio the line search tries, so its wall time is about
-that many times the fixed-ratio job's: the line reports how many it ran.
+that many times the fixed-ratio job's: the line reports how many it ran. The schedule defaults to
+the job's (FINETUNE_DEFAULTS); `--batch-size 512 --lr 2e-4 --threads 1` is the one before it.
 """
 
 from __future__ import annotations
@@ -20,10 +21,9 @@ import tempfile
 import time
 from pathlib import Path
 
-import torch
-
 from pipelines.data.recording import read_recording
 from pipelines.sim.fleet import read_manifest
+from pipelines.train.finetune import FINETUNE_DEFAULTS
 from pipelines.train.job import FinetuneJobSpec, run_finetune_job
 
 BUDGET_S = 120.0
@@ -42,9 +42,11 @@ def main() -> None:
     parser.add_argument("--baseline", type=Path, default=Path("runs/baseline_2src"))
     parser.add_argument("--epochs", type=int, default=20)
     parser.add_argument("--collision-ratio", default="0.025", help="a ratio, or 'auto' for the line search")
+    parser.add_argument("--batch-size", type=int, default=FINETUNE_DEFAULTS["batch_size"])
+    parser.add_argument("--lr", type=float, default=FINETUNE_DEFAULTS["lr"])
+    parser.add_argument("--threads", type=int, default=FINETUNE_DEFAULTS["num_threads"], help="fine-tuning threads")
     args = parser.parse_args()
     ratio = args.collision_ratio if args.collision_ratio == "auto" else float(args.collision_ratio)
-    torch.set_num_threads(1)
     upload = files(args.data, "target", "upload", "free_motion")
     # the pool the baseline never trained on (the gates refuse its training collisions as evidence)
     sources = files(args.data, "source", "pool", "collision_session") or files(args.data, "source", "train",
@@ -56,8 +58,8 @@ def main() -> None:
     read_s = time.perf_counter() - t0
     with tempfile.TemporaryDirectory() as tmp:
         spec = FinetuneJobSpec(baseline=args.baseline, target=upload, source_collisions=sources,
-                               out=Path(tmp) / "job", max_epochs=args.epochs,
-                               collision_ratio=ratio)
+                               out=Path(tmp) / "job", max_epochs=args.epochs, batch_size=args.batch_size,
+                               lr=args.lr, threads=args.threads, collision_ratio=ratio)
         t0 = time.perf_counter()
         result = run_finetune_job(spec)
         job_s = time.perf_counter() - t0
@@ -65,7 +67,8 @@ def main() -> None:
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
     print(f"reading all inputs once: {read_s:6.1f} s")
     tried = ", ".join(f"{t.collision_ratio:g}" for t in result.tries)
-    print(f"fine-tune job ({args.epochs} epochs, r_col {args.collision_ratio}; {len(result.tries)} "
+    print(f"fine-tune job ({args.epochs} epochs of batch {args.batch_size}, lr {args.lr:g}, {args.threads} "
+          f"thread(s); r_col {args.collision_ratio}; {len(result.tries)} "
           f"training run(s) at r_col {tried}, chose {result.collision_ratio:g}): {job_s:6.1f} s = "
           f"{job_s / read_s:.1f}x the read time, {job_s / BUDGET_S:.2f}x the {BUDGET_S:g} s budget "
           f"({'met' if job_s <= BUDGET_S else 'NOT met'})")

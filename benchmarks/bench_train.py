@@ -5,7 +5,8 @@ cross-entropy, backward, fused Adam step) and are reported in samples/s with the
 batch sizes and torch thread counts: the batched MNN as it trains (BatchNorm and dL/dW in the C
 kernels of pipelines.models.native), the same network on its torch BatchNorm path, and the naive one;
 then the batched MNN through the Lightning loop of pipelines.train (its per-step overhead), at the
-`fast` preset's batch (512, what every committed model trains with) and at 4096. At 512 a step is bound by per-op dispatch, not by arithmetic.
+`fast` preset's batch (512, what every committed model trains with) and at 4096. At 512 a step is
+bound by per-op dispatch, not by arithmetic.
 Budget (DESIGN §6): ≥ 1 M samples/s on 2 cores for the batched MNN. For scale (issue 3): the
 authors' TensorFlow MNN ≈ 47 k/s on this kind of machine, a naive PyTorch one ≈ 210 k/s.
 Wall-clock times on a shared machine: the load average is printed.

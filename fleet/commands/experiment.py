@@ -83,13 +83,14 @@ experiment_app.command("all")(_make_command("all", "Every table above, sharing d
 
 def transfer_command_line(parts: list[str], data: Path, target_train: Path | None, baseline: Path | None, out: Path,
                           seeds: int, baseline_epochs: int, finetune_epochs: int, lr: float,
-                          holdout_minutes: float, select_minutes: float) -> str:
+                          holdout_minutes: float, select_minutes: float, finetune_batch: int = 512) -> str:
     """Return the canonical `fleet experiment transfer` command line (recorded in transfer.md)."""
     words = ["fleet experiment transfer", *(f"--part {p}" for p in parts), f"--data {data}"]
     words += [f"--target-train {target_train}"] if target_train else []
     words += [f"--baseline {baseline}"] if baseline else []
     words += [f"--out {out} --seeds {seeds} --baseline-epochs {baseline_epochs} --finetune-epochs {finetune_epochs}"]
     words += [f"--lr {lr:g}"] if lr != 2e-4 else []
+    words += [f"--finetune-batch {finetune_batch}"] if finetune_batch != 512 else []
     if (holdout_minutes, select_minutes) != (15.0, 10.0):
         words.append(f"--holdout-minutes {holdout_minutes:g} --select-minutes {select_minutes:g}")
     return " ".join(words)
@@ -108,6 +109,7 @@ def transfer(
     baseline_epochs: int = typer.Option(15, "--baseline-epochs", help="epochs of every trained baseline"),
     finetune_epochs: int = typer.Option(20, "--finetune-epochs", help="fine-tuning epochs"),
     lr: float = typer.Option(2e-4, "--lr", help="fine-tuning learning rate"),
+    finetune_batch: int = typer.Option(512, "--finetune-batch", help="fine-tuning batch (the job's default is 2048)"),
     holdout_minutes: float = typer.Option(15.0, "--holdout-minutes", help="job: upload minutes held out"),
     select_minutes: float = typer.Option(10.0, "--select-minutes", help="job: selection/calibration minutes"),
     jobs: int = typer.Option(1, "--jobs", help="processes training baselines at once"),
@@ -122,10 +124,11 @@ def transfer(
     console = Console()
     started = time.perf_counter()
     command = transfer_command_line(part, data, target_train, baseline, out, seeds, baseline_epochs, finetune_epochs,
-                                    lr, holdout_minutes, select_minutes)
+                                    lr, holdout_minutes, select_minutes, finetune_batch)
     settings = TransferSettings(data=data, out_dir=out, work_dir=work, target_train=target_train, baseline=baseline,
                                 seeds=seeds, baseline_epochs=baseline_epochs, finetune_epochs=finetune_epochs, lr=lr,
-                                holdout_minutes=holdout_minutes, select_minutes=select_minutes, jobs=jobs,
+                                finetune_batch=finetune_batch, holdout_minutes=holdout_minutes,
+                                select_minutes=select_minutes, jobs=jobs,
                                 command=command)
 
     def log(message: str) -> None:

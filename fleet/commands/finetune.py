@@ -16,6 +16,7 @@ from pipelines.acceptance.gates import GateFileError
 from pipelines.atomic import write_json_atomic
 from pipelines.data.recording import RecordingError
 from pipelines.models import DetectorError
+from pipelines.train.finetune import FINETUNE_DEFAULTS
 from pipelines.train.job import FinetuneJobError, FinetuneJobSpec, FinetuneResult, manifest_extra, run_finetune_job
 from pipelines.train.mixture import MixtureError
 
@@ -44,10 +45,12 @@ def finetune_cmd(
     freeze_modules: bool = typer.Option(False, "--freeze-modules", help="train only the concatenate network"),
     source_free_ratio: float = typer.Option(0.1, "--source-free-ratio", min=0.0,
                                             help="source free-motion windows per target window (0 = the paper)"),
-    max_epochs: int = typer.Option(20, "--max-epochs", min=1),
-    lr: float = typer.Option(2e-4, "--lr", help="fine-tuning learning rate"),
-    batch_size: int = typer.Option(512, "--batch-size", min=2, help="windows per fine-tuning step"),
-    threads: int = typer.Option(1, "--threads", min=1, help="torch CPU threads while fine-tuning"),
+    max_epochs: int = typer.Option(FINETUNE_DEFAULTS["max_epochs"], "--max-epochs", min=1),
+    lr: float = typer.Option(FINETUNE_DEFAULTS["lr"], "--lr", help="fine-tuning learning rate"),
+    batch_size: int = typer.Option(FINETUNE_DEFAULTS["batch_size"], "--batch-size", min=2,
+                                   help="windows per fine-tuning step"),
+    threads: int = typer.Option(FINETUNE_DEFAULTS["num_threads"], "--threads", min=1,
+                                help="torch CPU threads while fine-tuning"),
     seed: int = typer.Option(0, "--seed"),
     model_version: str = typer.Option("candidate", "--model-version", help="written into the ONNX metadata"),
 ) -> None:

@@ -92,6 +92,8 @@ class TransferSettings:
     baseline_epochs: int = 15
     finetune_epochs: int = 20
     lr: float = 2e-4
+    #: The committed tables fine-tune at batch 512 on 1 thread (the job's default is FINETUNE_DEFAULTS).
+    finetune_batch: int = 512
     fig10_probe_every: int = 5
     holdout_minutes: float = 15.0
     select_minutes: float = 10.0
@@ -106,6 +108,8 @@ class TransferSettings:
                 raise TransferError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
         if not self.lr > 0:
             raise TransferError(f"--lr must be > 0, got {self.lr}")
+        if self.finetune_batch < 2:
+            raise TransferError(f"--finetune-batch must be >= 2, got {self.finetune_batch}")
 
 
 def resolve_parts(names: Sequence[str]) -> list[str]:
@@ -192,7 +196,7 @@ class _Context:
     def finetune(self, label: str, ratio: float, seed: int, probe_epochs: set[int]) -> Any:
         """Return one fine-tuning on the whole upload (cached), probed at `probe_epochs`."""
         s = self.settings
-        request = FinetuneRequest(label, ratio, seed, s.finetune_epochs, s.lr, probe_epochs)
+        request = FinetuneRequest(label, ratio, seed, s.finetune_epochs, s.lr, probe_epochs, s.finetune_batch)
         folder = request.folder(s.work_dir, model_key(self.baseline_dir()), self.data_key)
         minutes = sum(f.duration_s for f in self.upload) / 60.0
         return run_finetune(request, folder, self.baseline(), self.inputs, self.unit(), self.direct(), minutes,
@@ -218,7 +222,8 @@ class _Context:
             twin_config_sha256=self.fleet.twin_config_sha256, fleet_seed=int(m["fleet"]["fleet_seed"]),
             scale=float(m["fleet"]["scale"]), sources=self.sources, target=self.target_serial, seeds=self.seeds,
             baseline=str(self.baseline_dir()), baseline_epochs=s.baseline_epochs, finetune_epochs=s.finetune_epochs,
-            finetune_lr=s.lr, threshold=THRESHOLD, grace_ms=GRACE_MS, cf_ms=CF_MS, minutes=minutes,
+            finetune_lr=s.lr, finetune_batch=s.finetune_batch, threshold=THRESHOLD, grace_ms=GRACE_MS, cf_ms=CF_MS,
+            minutes=minutes,
             spread=dict(m["twin_config"].get("spread", {})), units=[self.fleet.unit_summary(u) for u in units])
 
 
@@ -314,8 +319,8 @@ def table7(ctx: _Context) -> Table7Result:
     s = ctx.settings
     whole = [ctx.finetune(f"r_col {FINAL_RATIO * 100:g} %", FINAL_RATIO, seed, {s.finetune_epochs})
              for seed in ctx.seeds]
-    options = {"max_epochs": s.finetune_epochs, "lr": s.lr, "holdout_minutes": s.holdout_minutes,
-               "select_minutes": s.select_minutes}
+    options = {"max_epochs": s.finetune_epochs, "lr": s.lr, "batch_size": s.finetune_batch, "threads": 1,
+               "holdout_minutes": s.holdout_minutes, "select_minutes": s.select_minutes}
     requests = [JobRequest(label, ratio, calibrate, seed, options) for seed in ctx.seeds
                 for label, ratio, calibrate in ((f"job r_col {FINAL_RATIO * 100:g} %", FINAL_RATIO, False),
                                                 (f"job r_col {FINAL_RATIO * 100:g} %, calibrated", FINAL_RATIO, True),

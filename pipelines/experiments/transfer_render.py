@@ -116,8 +116,9 @@ def _header(result: TransferResult) -> list[str]:
              f"(paper: units 1, 2), target `{p.target}` (paper: unit 3)"
              + (f"; the target's own training data: `{p.target_train}`" if p.target_train else ""),
              f"- baselines: MNN Ver 4, {p.baseline_epochs} epochs (fast preset); fine-tuning baseline `{p.baseline}`",
-             f"- fine-tuning: {p.finetune_epochs} epochs, lr {p.finetune_lr:g} (all parameters), on the target's "
-             "`upload` only; every number below is measured on the units' `test` recordings",
+             f"- fine-tuning: {p.finetune_epochs} epochs of batch {p.finetune_batch}, lr {p.finetune_lr:g} "
+             "(all parameters), on the target's `upload` only; every number below is measured on the units' "
+             "`test` recordings",
              f"- evaluation: threshold {p.threshold:g}, grace {p.grace_ms:g} ms, CF t_c = {p.cf_ms:g} ms in the "
              "(CF) columns; DD/DF on the collision sessions, FPn per hour on the free-motion recordings",
              f"- seeds: {_seeds(result)}; cells are means over seeds, (min–max) when seeds differ. A part with one "

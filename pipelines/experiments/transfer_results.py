@@ -54,6 +54,7 @@ class TransferProvenance(_Model):
     baseline_epochs: int
     finetune_epochs: int
     finetune_lr: float
+    finetune_batch: int = 512
     threshold: float
     grace_ms: float
     cf_ms: float

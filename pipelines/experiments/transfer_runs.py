@@ -121,15 +121,15 @@ class FinetuneRequest:
     """One fine-tuning of the baseline on the whole upload at a collision ratio, and the epochs to probe."""
 
     def __init__(self, label: str, collision_ratio: float, seed: int, epochs: int, lr: float,
-                 probe_epochs: set[int]) -> None:
+                 probe_epochs: set[int], batch: int = 512) -> None:
         self.label, self.collision_ratio, self.seed = label, float(collision_ratio), int(seed)
-        self.epochs, self.lr = int(epochs), float(lr)
+        self.epochs, self.lr, self.batch = int(epochs), float(lr), int(batch)
         self.probe_epochs = {e for e in probe_epochs if 1 <= e <= epochs} | {self.epochs}
 
     def folder(self, work: Path, baseline_key: str, data_key: str) -> Path:
         """Return the cache folder of this fine-tuning (hash of baseline, data, ratio, seed, schedule)."""
         key = _digest({"baseline": baseline_key, "data": data_key, "r_col": self.collision_ratio,
-                       "seed": self.seed, "epochs": self.epochs, "lr": self.lr, "version": 1})
+                       "seed": self.seed, "epochs": self.epochs, "lr": self.lr, "batch": self.batch, "version": 2})
         return Path(work) / "finetune" / f"r{self.collision_ratio:g}-s{self.seed}-{key}"
 
 
@@ -173,7 +173,8 @@ def run_finetune(request: FinetuneRequest, folder: Path, baseline: NeuralDetecto
     shutil.rmtree(tmp, ignore_errors=True)
     try:
         detector, _ = finetune_network(baseline, mixture, tmp / "train", seed=request.seed, probe=probe,
-                                       max_epochs=request.epochs, lr=request.lr, num_threads=1)
+                                       max_epochs=request.epochs, lr=request.lr, batch_size=request.batch,
+                                       num_threads=1)
         detector.save(tmp / "detector")
         n_free = len(free)
         run = FinetuneRun(label=request.label, collision_ratio=request.collision_ratio, seed=request.seed,

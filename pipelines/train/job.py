@@ -25,7 +25,7 @@ from pipelines.evaluate.scoring import evaluate_detectors, score_recordings
 from pipelines.export import export_detector, load_onnx_detector, score_recording_onnx
 from pipelines.models.base import load_detector
 from pipelines.models.neural import NeuralDetector
-from pipelines.train.finetune import finetune_network
+from pipelines.train.finetune import FINETUNE_DEFAULTS, finetune_network
 from pipelines.train.mixture import (
     MixtureError,
     TimeSplit,
@@ -85,10 +85,11 @@ class FinetuneJobSpec(BaseModel):
     calibrate_threshold: bool = False
     fpn_target_per_hour: float = Field(0.0, ge=0, description="threshold calibration: FPn/h allowed on the slice")
     freeze_modules: bool = False
-    lr: float = Field(2e-4, gt=0)
-    max_epochs: int = Field(20, ge=1)
-    batch_size: int = Field(512, ge=2, description="fine-tuning batch (windows per Adam step)")
-    threads: int | None = Field(1, ge=1, description="torch threads while fine-tuning; None keeps the process's")
+    lr: float = Field(FINETUNE_DEFAULTS["lr"], gt=0)
+    max_epochs: int = Field(FINETUNE_DEFAULTS["max_epochs"], ge=1)
+    batch_size: int = Field(FINETUNE_DEFAULTS["batch_size"], ge=2, description="fine-tuning batch (windows per step)")
+    threads: int | None = Field(FINETUNE_DEFAULTS["num_threads"], ge=1,
+                                description="torch threads while fine-tuning; None keeps the process's")
     seed: int = 0
     model_version: str = "candidate"
 
