@@ -16,8 +16,8 @@
 
    Built and loaded by pipelines/models/native.py; pipelines/models/nn.py holds the torch reference. */
 #include <math.h>
+#include <omp.h>
 #include <stdint.h>
-#include <stdlib.h>
 #include <string.h>
 
 #define VL 8
@@ -138,11 +138,12 @@ static void bn_backward_row(float *dz, const float *z, const float *y, const flo
 }
 
 /* dL/dz [J·out, B], dL/dW [J, out, in], dL/dγ, dL/dβ [J·out] from dL/dy. scratch holds
-   J·ceil(B/CHUNK)·out·in floats (per-chunk partial sums of dL/dW). dL/dh = Wᵀ dL/dz is left to torch.bmm. */
+   J·ceil(B/CHUNK)·out·in floats (per-chunk partial sums of dL/dW), work nthreads·(in + out)·CHUNK
+   floats (each thread's chunk buffers). dL/dh = Wᵀ dL/dz is left to torch.bmm. */
 void lbn_backward(int64_t J, int64_t n_in, int64_t n_out, int64_t B, const float *h, int64_t sj, int64_t si,
                   int64_t sb, const float *z, const float *y, const float *mean, const float *rstd,
                   const float *gamma, const float *grad_y, int relu, float *grad_z, float *dW, float *grad_gamma,
-                  float *grad_beta, float *scratch, int nthreads)
+                  float *grad_beta, float *scratch, float *work, int nthreads)
 {
     int64_t nc = (B + CHUNK - 1) / CHUNK, C = J * n_out, per = n_out * n_in;
     #pragma omp parallel num_threads(nthreads)
@@ -151,8 +152,7 @@ void lbn_backward(int64_t J, int64_t n_in, int64_t n_out, int64_t B, const float
         for (int64_t c = 0; c < C; c++)
             bn_backward_row(grad_z + c * B, z + c * B, y + c * B, grad_y + c * B, B, mean[c], rstd[c], gamma[c],
                             relu, grad_gamma + c, grad_beta + c);
-        float *hb = aligned_alloc(64, sizeof(float) * n_in * CHUNK);
-        float *db = aligned_alloc(64, sizeof(float) * n_out * CHUNK);
+        float *hb = work + omp_get_thread_num() * (n_in + n_out) * CHUNK, *db = hb + n_in * CHUNK;
         #pragma omp for schedule(static)
         for (int64_t task = 0; task < J * nc; task++) {
             int64_t k = task / J, j = task % J, n = chunk_len(B, k);  /* chunk-major: a chunk stays in cache */
@@ -160,7 +160,6 @@ void lbn_backward(int64_t J, int64_t n_in, int64_t n_out, int64_t B, const float
             gather(db, grad_z + j * n_out * B + k * CHUNK, n_out, n, B, 1);
             outer_sum(scratch + (j * nc + k) * per, db, hb, n_out, n_in);
         }
-        free(hb); free(db);
         #pragma omp for schedule(static)
         for (int64_t e = 0; e < J * per; e++) {
             int64_t j = e / per, w = e % per;

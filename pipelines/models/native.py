@@ -1,16 +1,18 @@
-"""The networks' fused BatchNorm kernels (batchnorm.c), compiled on first use and called through ctypes.
+"""The networks' training kernels (batchnorm.c), compiled on first use and called through ctypes.
 
 A training step of the MNN at the batch sizes we train with is bound by the number of torch calls
-rather than by arithmetic: the torch BatchNorm of `nn._LinearBatchNormTrain` makes about ten
-elementwise passes per layer and direction. `batchnorm.c` makes one call per layer and direction,
-each channel's row handled start to end in cache. torch.bmm still does the matrix products.
+and memory passes rather than by arithmetic: the torch BatchNorm of `nn._LinearBatchNormTrain`
+makes about ten elementwise passes per layer and direction, and torch.bmm is slow for dL/dW (a
+product over the long batch axis). `batchnorm.c` does the BatchNorm forward in one call per layer
+and the BatchNorm backward plus dL/dW in one more, each channel's row start to end in cache;
+torch.bmm still does z = W h and dL/dh. Results do not depend on the number of threads.
 
 The shared object is built with the C compiler Python was built with (`cc` otherwise), OpenMP
-(the libgomp torch has loaded), no floating-point contraction, into the kernel cache folder under
-a name keyed by the source, the flags and the CPU's feature flags; it is written to a temporary
-name and renamed, so a half-written library is never loaded. Without a compiler, or with
-COBOT_FLEET_NATIVE=0, `kernels()` returns None and the networks use the torch reference path (same
-function, slower); the reason is logged once.
+(resolving to the libgomp torch has already loaded), into the kernel cache folder under a name
+keyed by the source, the compiler, the flags and the CPU's feature flags; it is written under a
+temporary name and renamed, so a half-written library is never loaded. Without a compiler, or
+with COBOT_FLEET_NATIVE=0, `kernels()` returns None and the networks train on the torch reference
+path (same function, slower); the reason is logged once.
 """
 
 from __future__ import annotations
@@ -44,7 +46,7 @@ ENV_SWITCH = "COBOT_FLEET_NATIVE"
 _I64, _PTR, _F32, _INT = ctypes.c_int64, ctypes.c_void_p, ctypes.c_float, ctypes.c_int
 _SIGNATURES = {
     "bn_forward": [_I64, _I64] + [_PTR] * 4 + [_INT, _F32, _F32] + [_PTR] * 6 + [_INT],
-    "lbn_backward": [_I64] * 4 + [_PTR] + [_I64] * 3 + [_PTR] * 6 + [_INT] + [_PTR] * 5 + [_INT],
+    "lbn_backward": [_I64] * 4 + [_PTR] + [_I64] * 3 + [_PTR] * 6 + [_INT] + [_PTR] * 6 + [_INT],
 }
 
 
@@ -166,9 +168,11 @@ def lbn_backward(library: ctypes.CDLL, h: torch.Tensor, z: torch.Tensor, y: torc
     grad_w = torch.empty(joints, n_out, n_in)
     grads = torch.empty(2, joints * n_out)
     scratch = torch.empty(joints * -(-batch // CHUNK) * n_out * n_in)
+    threads = torch.get_num_threads()
+    work = torch.empty(threads * (n_in + n_out) * CHUNK)
     at = grads.data_ptr()
     library.lbn_backward(joints, n_in, n_out, batch, h.data_ptr(), *h.stride(), z.data_ptr(), y.data_ptr(),
                          mean.data_ptr(), rstd.data_ptr(), gamma.data_ptr(), grad_y.data_ptr(), relu,
                          grad_z.data_ptr(), grad_w.data_ptr(), at, at + 4 * joints * n_out, scratch.data_ptr(),
-                         torch.get_num_threads())
+                         work.data_ptr(), threads)
     return grad_z, grad_w, grads[0], grads[1]
