@@ -16,6 +16,9 @@ All take windows float32 [batch, 6 joints, 5 steps × F] and return 2 logits [ba
   the same parameters and the same function as Conv1d → BatchNorm1d, ~2.2x faster on CPU, where
   Conv1d and BatchNorm1d over a length-5 axis are slow. Evaluation (and the ONNX export) uses the
   Conv1d layers.
+Training-mode Linear → BatchNorm layers run their BatchNorm and dL/dW in the C kernels of
+`pipelines.models.native` (float32 on the CPU) and fall back to `_LinearBatchNormTrain`, the torch
+reference of the same function, where those are unavailable or disabled.
 `NaiveMNN` (six nn.Sequential in a Python loop) exists only as the reference for tests and the
 training benchmark.
 """
