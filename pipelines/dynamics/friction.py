@@ -37,6 +37,11 @@ N_JOINTS = 6
 _KERNEL_PACKAGES = ("dynamics", "sim")
 
 
+def kernel_cache_root() -> Path:
+    """Return the root of every compiled-kernel cache (NUMBA_CACHE_DIR, else the user cache folder)."""
+    return Path(os.environ.get("NUMBA_CACHE_DIR") or platformdirs.user_cache_dir("cobot-fleet")) / "kernels"
+
+
 def kernel_cache_folder() -> Path:
     """Return the folder of compiled-kernel caches, keyed by the sha256 of every kernel source file.
 
@@ -47,8 +52,7 @@ def kernel_cache_folder() -> Path:
     digest = hashlib.sha256(numba.__version__.encode())
     for path in sorted(p for package in _KERNEL_PACKAGES for p in (root / package).glob("*.py")):
         digest.update(path.name.encode() + path.read_bytes())
-    base = Path(os.environ.get("NUMBA_CACHE_DIR") or platformdirs.user_cache_dir("cobot-fleet")) / "kernels"
-    return base / digest.hexdigest()[:20]
+    return kernel_cache_root() / digest.hexdigest()[:20]
 
 
 def _configure_kernel_cache() -> None:

@@ -121,7 +121,7 @@ class FinetuneRequest:
     """One fine-tuning of the baseline on the whole upload at a collision ratio, and the epochs to probe."""
 
     def __init__(self, label: str, collision_ratio: float, seed: int, epochs: int, lr: float,
-                 probe_epochs: set[int], batch: int = 512) -> None:
+                 probe_epochs: set[int], batch: int) -> None:
         self.label, self.collision_ratio, self.seed = label, float(collision_ratio), int(seed)
         self.epochs, self.lr, self.batch = int(epochs), float(lr), int(batch)
         self.probe_epochs = {e for e in probe_epochs if 1 <= e <= epochs} | {self.epochs}

@@ -26,7 +26,6 @@ typedef float vf __attribute__((vector_size(VL * sizeof(float))));
 typedef float vfu __attribute__((vector_size(VL * sizeof(float)), aligned(sizeof(float))));
 
 static inline vf load(const float *p) { return *(const vfu *)p; }
-static inline void store(float *p, vf v) { *(vfu *)p = v; }
 static inline float hsum(vf v) { float s = 0.f; for (int l = 0; l < VL; l++) s += v[l]; return s; }
 
 /* Copy rows [rows, n] of src (element (r, t) at src + r*s_row + t*s_col) into dst [rows, CHUNK], zero-padded. */
@@ -74,6 +73,9 @@ static void outer_sum(float *part, const float *dz, const float *hb, int64_t n_o
             part[o * n_in + i] = hsum(acc);
         }
 }
+
+/* Windows per chunk; the caller sizes scratch and work with it. */
+int64_t lbn_chunk(void) { return CHUNK; }
 
 static inline int64_t chunk_len(int64_t B, int64_t k) { return B - k * CHUNK < CHUNK ? B - k * CHUNK : CHUNK; }
 

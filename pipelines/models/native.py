@@ -31,15 +31,14 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-import platformdirs
 import torch
+
+from pipelines.dynamics.friction import kernel_cache_root
 
 log = logging.getLogger(__name__)
 
 SOURCE = Path(__file__).with_name("batchnorm.c")
 FLAGS = ("-O3", "-march=native", "-ffp-contract=fast", "-fno-math-errno", "-fopenmp", "-fPIC", "-shared")
-#: Windows per chunk of the dL/dW product (CHUNK in the C source).
-CHUNK = 256
 #: Environment switch: "0" forces the torch reference path.
 ENV_SWITCH = "COBOT_FLEET_NATIVE"
 
@@ -78,8 +77,7 @@ def library_path(compiler: str) -> Path:
     for part in (compiler, *FLAGS):
         digest.update(part.encode() + b"\0")
     digest.update(_cpu_flags())
-    base = Path(os.environ.get("NUMBA_CACHE_DIR") or platformdirs.user_cache_dir("cobot-fleet")) / "kernels"
-    return base / "native" / f"batchnorm-{digest.hexdigest()[:20]}.so"
+    return kernel_cache_root() / "native" / f"batchnorm-{digest.hexdigest()[:20]}.so"
 
 
 def build(target: Path, compiler: str) -> Path:
@@ -100,6 +98,8 @@ def _load(path: Path) -> ctypes.CDLL:
     for name, argtypes in _SIGNATURES.items():
         function = getattr(library, name)
         function.argtypes, function.restype = argtypes, None
+    library.lbn_chunk.argtypes, library.lbn_chunk.restype = [], _I64
+    library.chunk = int(library.lbn_chunk())  # windows per dL/dW chunk: sizes the scratch below
     return library
 
 
@@ -167,9 +167,9 @@ def lbn_backward(library: ctypes.CDLL, h: torch.Tensor, z: torch.Tensor, y: torc
     grad_z = torch.empty_like(z)
     grad_w = torch.empty(joints, n_out, n_in)
     grads = torch.empty(2, joints * n_out)
-    scratch = torch.empty(joints * -(-batch // CHUNK) * n_out * n_in)
+    scratch = torch.empty(joints * -(-batch // library.chunk) * n_out * n_in)
     threads = torch.get_num_threads()
-    work = torch.empty(threads * (n_in + n_out) * CHUNK)
+    work = torch.empty(threads * (n_in + n_out) * library.chunk)
     at = grads.data_ptr()
     library.lbn_backward(joints, n_in, n_out, batch, h.data_ptr(), *h.stride(), z.data_ptr(), y.data_ptr(),
                          mean.data_ptr(), rstd.data_ptr(), gamma.data_ptr(), grad_y.data_ptr(), relu,
