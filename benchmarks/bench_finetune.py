@@ -11,6 +11,12 @@ the time to merely read the same recordings measured in this process, and the ga
 With 'auto' the job runs one fine-tuning per ratio the line search tries, so its wall time is about
 that many times the fixed-ratio job's: the line reports how many it ran. The schedule defaults to
 the job's (FINETUNE_DEFAULTS); `--batch-size 512 --lr 2e-4 --threads 1` is the one before it.
+
+A job exports model.onnx (then checks torch parity and re-scores the target holdout with
+onnxruntime) only when the gates pass; a rejected job stops at its verdict. The budget is for the
+whole path, so `--gates benchmarks/gates_open.toml` (detection and false-alarm limits no model
+fails; for timing, never for a release) makes the job take it: the same seed trains the same
+model, and the line says whether the time includes the export.
 """
 
 from __future__ import annotations
@@ -45,6 +51,7 @@ def main() -> None:
     parser.add_argument("--batch-size", type=int, default=FINETUNE_DEFAULTS["batch_size"])
     parser.add_argument("--lr", type=float, default=FINETUNE_DEFAULTS["lr"])
     parser.add_argument("--threads", type=int, default=FINETUNE_DEFAULTS["num_threads"], help="fine-tuning threads")
+    parser.add_argument("--gates", type=Path, default=None, help="gate file (default: the job's default gates)")
     args = parser.parse_args()
     ratio = args.collision_ratio if args.collision_ratio == "auto" else float(args.collision_ratio)
     upload = files(args.data, "target", "upload", "free_motion")
@@ -59,10 +66,12 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         spec = FinetuneJobSpec(baseline=args.baseline, target=upload, source_collisions=sources,
                                out=Path(tmp) / "job", max_epochs=args.epochs, batch_size=args.batch_size,
-                               lr=args.lr, threads=args.threads, collision_ratio=ratio)
+                               lr=args.lr, threads=args.threads, collision_ratio=ratio, gates=args.gates)
         t0 = time.perf_counter()
         result = run_finetune_job(spec)
         job_s = time.perf_counter() - t0
+        artifact = (f"exported model.onnx ({result.model_path.stat().st_size / 1024:.0f} KiB, parity and ONNX "
+                    "holdout re-scoring included)") if result.model_path else "no export (the gates rejected it)"
     print(f"target upload {minutes:.1f} min at 1 kHz in {len(upload)} files, {len(sources)} source collision files; "
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
     print(f"reading all inputs once: {read_s:6.1f} s")
@@ -71,7 +80,7 @@ def main() -> None:
           f"thread(s); r_col {args.collision_ratio}; {len(result.tries)} "
           f"training run(s) at r_col {tried}, chose {result.collision_ratio:g}): {job_s:6.1f} s = "
           f"{job_s / read_s:.1f}x the read time, {job_s / BUDGET_S:.2f}x the {BUDGET_S:g} s budget "
-          f"({'met' if job_s <= BUDGET_S else 'NOT met'})")
+          f"({'met' if job_s <= BUDGET_S else 'NOT met'}); {artifact}")
     print(f"verdict: {result.verdict.summary()}")
 
 
