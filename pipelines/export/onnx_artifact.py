@@ -3,8 +3,8 @@
 The graph holds the min–max scaling (x · scale + offset, so raw windows go in), the network with its
 joint modules as one batched operation, and softmax(logits)[1]; `metadata_props` say what the file is
 (model version, threshold, CF, input layout, feature version, training data hashes, how the graph was
-built). Every export is checked for parity against the torch `ScoringGraph` (the reference) on a few
-thousand windows before it becomes visible, and the loader refuses a file whose input shape or
+built). Every export is checked for parity against the torch `ScoringGraph` (the reference, evaluated
+in float64) on a few thousand windows before it becomes visible, and the loader refuses a file whose input shape or
 metadata does not match the contract.
 
 Two graph builders (metadata `export_graph`):
@@ -18,6 +18,7 @@ Two graph builders (metadata `export_graph`):
 from __future__ import annotations
 
 import contextlib
+import copy
 import io
 import json
 import logging
@@ -76,7 +77,8 @@ def export_onnx(graph: ScoringGraph, metadata: Mapping[str, str], path: str | Pa
     """Export `graph` to a single-file ONNX at `path`, check torch parity, then publish atomically.
 
     `parity_windows` are raw windows [N, 6, W] (a few thousand, from real data); the export is refused
-    when max |p_onnx − p_torch| > 1e-5 on them, whichever builder (EXPORT_BUILDERS) made the graph.
+    when max |p_onnx − p_torch| > 1e-5 on them (p_torch: the graph in float64, see `check_parity`),
+    whichever builder (EXPORT_BUILDERS) made the graph.
     Metadata values must be strings.
     """
     graph = graph.eval()
@@ -230,18 +232,26 @@ def session_options(threads: int = 1) -> ort.SessionOptions:
 
 
 def check_parity(graph: ScoringGraph, onnx_path: Path, windows: np.ndarray, batch: int = 4096) -> float:
-    """Return max |p_onnx − p_torch| over `windows`; raise OnnxArtifactError above 1e-5."""
+    """Return max |p_onnx − p_torch| over `windows`; raise OnnxArtifactError above PARITY_TOLERANCE.
+
+    p_torch is the `ScoringGraph` evaluated in float64, i.e. the function the trained model defines.
+    Comparing against the float32 torch graph would measure the rounding of two float32
+    implementations at once: on a sharply trained MNN the float32 torch graph alone is off the exact
+    function by about 1e-5, twice as much as the folded ONNX graph, and a model that passed its gates
+    was refused for torch's rounding, not the artifact's.
+    """
+    exact = copy.deepcopy(graph).double().eval()
     session = ort.InferenceSession(str(onnx_path), session_options(), providers=["CPUExecutionProvider"])
     worst = 0.0
     with torch.inference_mode():
         for start in range(0, len(windows), batch):
             chunk = np.ascontiguousarray(windows[start:start + batch], dtype=np.float32)
-            p_torch = graph(torch.from_numpy(chunk)).numpy()
+            p_exact = exact(torch.from_numpy(chunk).double()).numpy()
             p_onnx = session.run([OUTPUT_NAME], {INPUT_NAME: chunk})[0]
-            worst = max(worst, float(np.max(np.abs(p_onnx - p_torch))))
+            worst = max(worst, float(np.max(np.abs(p_onnx - p_exact))))
     if not worst <= PARITY_TOLERANCE:
-        raise OnnxArtifactError(f"ONNX export differs from torch by {worst:.3g} (> {PARITY_TOLERANCE:g}) "
-                                f"on {len(windows)} windows; not exported")
+        raise OnnxArtifactError(f"ONNX export differs from torch (the model's graph in float64) by {worst:.3g} "
+                                f"(> {PARITY_TOLERANCE:g}) on {len(windows)} windows; not exported")
     return worst
 
 

@@ -84,3 +84,17 @@ def test_failed_parity_publishes_nothing(tmp_path: Path, windows, monkeypatch):
     with pytest.raises(OnnxArtifactError, match="differs from torch"):
         export_onnx(_graph(), META, tmp_path / "model.onnx", windows)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_parity_is_measured_against_the_graph_in_float64(artifact: Path, windows):
+    """The reference is the model's exact function, not torch's float32 rounding of it."""
+    import copy
+
+    from pipelines.export.onnx_artifact import check_parity
+
+    exact = copy.deepcopy(_graph()).double().eval()
+    with torch.inference_mode():
+        p_exact = exact(torch.from_numpy(windows).double()).numpy()
+    p_onnx = load_onnx_detector(artifact).score_windows(windows)
+    assert check_parity(_graph(), artifact, windows) == pytest.approx(float(np.max(np.abs(p_onnx - p_exact))), rel=0,
+                                                                       abs=1e-12)
