@@ -67,6 +67,10 @@ def finetune_cmd(
     except (FinetuneJobError, MixtureError, RecordingError, DetectorError, GateFileError) as exc:
         err.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
         raise typer.Exit(code=2) from None
+    except Exception:  # Python's own exit status 1 would read as "rejected by gates" to the station
+        err.print_exception()
+        err.print("[bold red]error:[/] the job failed unexpectedly (traceback above); exit 2", highlight=False)
+        raise typer.Exit(code=2) from None
     write_json_atomic(out / "manifest_extra.json", manifest_extra(result, spec))
     _print(result)
     raise typer.Exit(code=0 if result.accepted else 1)

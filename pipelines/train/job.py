@@ -22,7 +22,7 @@ from pipelines.atomic import write_json_atomic
 from pipelines.data.recording import Recording, content_hash, read_recording
 from pipelines.evaluate import DetectionReport, evaluate_many
 from pipelines.evaluate.scoring import evaluate_detectors, score_recordings
-from pipelines.export import export_detector, load_onnx_detector, score_recording_onnx
+from pipelines.export import OnnxArtifactError, export_detector, load_onnx_detector, score_recording_onnx
 from pipelines.models.base import load_detector
 from pipelines.models.neural import NeuralDetector
 from pipelines.train.finetune import FINETUNE_DEFAULTS, finetune_network
@@ -330,11 +330,19 @@ def run_finetune_job(spec: FinetuneJobSpec) -> FinetuneResult:
     model.save(spec.out / "detector")
     chosen = next(i for i, t in enumerate(tries) if t.chosen)
     shutil.copyfile(spec.out / "tries" / f"{chosen:02d}" / "logs" / "metrics.csv", spec.out / "curves.csv")
-    path = _export(ctx, model, threshold, holdout) if verdict.accepted else None
+    path, export_error = None, None
+    if verdict.accepted:
+        try:
+            path = _export(ctx, model, threshold, holdout)
+        except (OnnxArtifactError, FinetuneJobError) as exc:
+            export_error = str(exc)
     result = FinetuneResult(accepted=verdict.accepted, verdict=verdict, collision_ratio=tries[chosen].collision_ratio,
                             threshold=threshold, tries=tries, reference=reference, holdout_target=holdout,
                             holdout_target_raw=holdout_raw, holdout_source=source, model_path=path, out=spec.out)
     _write_outputs(ctx, result)
+    if export_error is not None:  # the verdict and the report are saved; no artifact is
+        raise FinetuneJobError(f"the gates passed but no model was exported: {export_error} "
+                               f"(verdict.json and report.json are in {spec.out})")
     return result
 
 

@@ -100,6 +100,25 @@ def test_cli_exit_codes(transfer_data, tmp_path):
     assert bad_ratio.exit_code == 2
 
 
+def test_an_export_that_fails_after_the_gates_passed_is_an_error_that_keeps_the_verdict(transfer_data, tmp_path,
+                                                                                        monkeypatch):
+    import pipelines.export.onnx_artifact as artifact
+
+    monkeypatch.setattr(artifact, "PARITY_TOLERANCE", -1.0)  # inject the fault: no export can pass parity
+    runner = CliRunner()
+    out = tmp_path / "cli"
+    args = ["finetune", "--baseline", str(transfer_data.baseline_dir), "--out", str(out), "--holdout-minutes", "1",
+            "--max-epochs", "1", "--batch-size", "64", "--threads", "1", "--gates", str(_gates(tmp_path))]
+    args += [x for p in transfer_data.target_upload for x in ("--target", str(p))]
+    args += [x for p in transfer_data.source_pool for x in ("--source-collisions", str(p))]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 2, result.output  # an error, not "rejected by gates" (1)
+    assert "the gates passed but no model was exported" in result.output and "differs from torch" in result.output
+    assert json.loads((out / "verdict.json").read_text())["accepted"] is True
+    assert json.loads((out / "report.json").read_text())["model_path"] is None
+    assert not list(out.glob("*.onnx")) and not list(out.glob(".model.onnx.*"))
+
+
 def test_baseline_must_be_a_neural_detector(transfer_data, tmp_path):
     from pipelines.data.recording import read_recording
     from pipelines.models.mob import MOBFrictionDetector
