@@ -149,9 +149,11 @@ def folded_layers(graph: ScoringGraph) -> list[DenseLayer]:
     first layer (W' = W · diag(scale), b' = b + W · offset); the last layer is the logit difference
     l1 − l0, so that sigmoid of it is softmax(l)[1]. Folding is done in float64.
     """
-    network = graph.network
-    if not isinstance(network, MNN | FC):
-        raise OnnxArtifactError(f"{type(network).__name__} has no folded graph (MNN and FC only)")
+    if not isinstance(graph.network, MNN | FC):
+        raise OnnxArtifactError(f"{type(graph.network).__name__} has no folded graph (MNN and FC only)")
+    # BatchNorm folds in float64 too: a channel with a small running std scales its weights up
+    # (×170 on a trained MNN), and folding in float32 put 1e-6 of error into the artifact
+    network = copy.deepcopy(graph.network).double()
     body = network.modules_net if isinstance(network, MNN) else network.body
     with torch.no_grad():
         layers = [_joint_layer(layer) for layer in [*body, *network.concat.hidden]]
