@@ -3,9 +3,9 @@
 The graph holds the min–max scaling (x · scale + offset, so raw windows go in), the network with its
 joint modules as one batched operation, and softmax(logits)[1]; `metadata_props` say what the file is
 (model version, threshold, CF, input layout, feature version, training data hashes, how the graph was
-built). Every export is checked for parity against the torch `ScoringGraph` (the reference, evaluated
-in float64) on a few thousand windows before it becomes visible, and the loader refuses a file whose input shape or
-metadata does not match the contract.
+built). Every export is checked for parity against the torch `ScoringGraph` (the reference,
+evaluated in float64) on a few thousand windows before it becomes visible, and the loader refuses a
+file whose input shape or metadata does not match the contract.
 
 Two graph builders (metadata `export_graph`):
 - "folded-gemm" (MNN and FC): the inference graph is written directly, scaling and BatchNorm folded
@@ -152,7 +152,7 @@ def folded_layers(graph: ScoringGraph) -> list[DenseLayer]:
     if not isinstance(graph.network, MNN | FC):
         raise OnnxArtifactError(f"{type(graph.network).__name__} has no folded graph (MNN and FC only)")
     # BatchNorm folds in float64 too: a channel with a small running std scales its weights up
-    # (×170 on a trained MNN), and folding in float32 put 1e-6 of error into the artifact
+    # (×170 on a trained MNN), and folding in float32 put 1e-6 to 1e-5 into the artifact's probabilities
     network = copy.deepcopy(graph.network).double()
     body = network.modules_net if isinstance(network, MNN) else network.body
     with torch.no_grad():
