@@ -82,12 +82,17 @@ def test_the_baselines_own_training_collisions_are_refused_as_evidence(transfer_
     assert "4 of 4 recordings the baseline was trained on" in failed.reason
 
 
+def _cli_args(data, out: Path, gates: Path) -> list[str]:
+    """`fleet finetune` arguments for a one-epoch job on the test fleet."""
+    args = ["finetune", "--baseline", str(data.baseline_dir), "--out", str(out), "--holdout-minutes", "1",
+            "--max-epochs", "1", "--gates", str(gates)]
+    args += [x for p in data.target_upload for x in ("--target", str(p))]
+    return args + [x for p in data.source_pool for x in ("--source-collisions", str(p))]
+
+
 def test_cli_exit_codes(transfer_data, tmp_path):
     runner = CliRunner()
-    base = ["finetune", "--baseline", str(transfer_data.baseline_dir), "--out", str(tmp_path / "cli"),
-            "--holdout-minutes", "1", "--max-epochs", "1", "--gates", str(_gates(tmp_path))]
-    base += [x for p in transfer_data.target_upload for x in ("--target", str(p))]
-    base += [x for p in transfer_data.source_pool for x in ("--source-collisions", str(p))]
+    base = _cli_args(transfer_data, tmp_path / "cli", _gates(tmp_path))
     ok = runner.invoke(app, base + ["--batch-size", "64", "--threads", "1"])
     assert ok.exit_code == 0, ok.output
     hyper = json.loads((tmp_path / "cli" / "manifest_extra.json").read_text())["hyperparameters"]
@@ -105,13 +110,9 @@ def test_an_export_that_fails_after_the_gates_passed_is_an_error_that_keeps_the_
     import pipelines.export.onnx_artifact as artifact
 
     monkeypatch.setattr(artifact, "PARITY_TOLERANCE", -1.0)  # inject the fault: no export can pass parity
-    runner = CliRunner()
     out = tmp_path / "cli"
-    args = ["finetune", "--baseline", str(transfer_data.baseline_dir), "--out", str(out), "--holdout-minutes", "1",
-            "--max-epochs", "1", "--batch-size", "64", "--threads", "1", "--gates", str(_gates(tmp_path))]
-    args += [x for p in transfer_data.target_upload for x in ("--target", str(p))]
-    args += [x for p in transfer_data.source_pool for x in ("--source-collisions", str(p))]
-    result = runner.invoke(app, args)
+    args = _cli_args(transfer_data, out, _gates(tmp_path)) + ["--batch-size", "64", "--threads", "1"]
+    result = CliRunner().invoke(app, args)
     assert result.exit_code == 2, result.output  # an error, not "rejected by gates" (1)
     assert "the gates passed but no model was exported" in result.output and "differs from torch" in result.output
     assert json.loads((out / "verdict.json").read_text())["accepted"] is True
