@@ -9,7 +9,7 @@ then the batched MNN through the Lightning loop of pipelines.train (its per-step
 bound by per-op dispatch, not by arithmetic.
 Budget (DESIGN §6): ≥ 1 M samples/s on 2 cores for the batched MNN. For scale (issue 3): the
 authors' TensorFlow MNN ≈ 47 k/s on this kind of machine, a naive PyTorch one ≈ 210 k/s.
-Wall-clock times on a shared machine: the load average is printed.
+Wall-clock times on a shared machine: the load average and a dense-matmul reference rate are printed.
 
     .venv/bin/python benchmarks/bench_train.py [--windows 400000] [--threads 1 2] [--batch 512 1000 4096 8192]
 """
@@ -38,6 +38,24 @@ def dataset(windows: int, seed: int = 0) -> WindowSet:
     x = torch.rand(windows, 6, 20, generator=gen) * 2 - 1
     y = (torch.rand(windows, generator=gen) < 0.05).long()
     return WindowSet(x, y)
+
+
+def dense_gmacs(seconds: float = 2.0, size: int = 256) -> float:
+    """Return the machine's float32 GMAC/s on one thread for a cache-resident size × size matmul.
+
+    A reference for the VM's speed at the moment of the run: training figures move with it.
+    """
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    a, b = torch.rand(size, size), torch.rand(size, size)
+    done, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        for _ in range(20):
+            torch.mm(a, b)
+        done += 20
+    rate = done * size**3 / (time.perf_counter() - t0) / 1e9
+    torch.set_num_threads(threads)
+    return rate
 
 
 def train_rate(network: torch.nn.Module, data: WindowSet, batch: int, epochs: int = 3) -> float:
@@ -82,6 +100,7 @@ def main() -> None:
     kernels = "C kernels" if native.kernels() is not None else "C kernels UNAVAILABLE (torch path)"
     print(f"MNN training, Ver4 (5 855 parameters), {args.windows} windows, float32, {kernels}, "
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
+    print(f"machine reference: 256 x 256 float32 matmul at {dense_gmacs():.1f} GMAC/s on 1 thread")
     print(f"{'threads':>7} {'batch':>6} {'batched /s':>12} {'torch BN /s':>12} {'naive /s':>10} "
           f"{'vs torch BN':>11} {'vs naive':>8} {'vs TF 47k':>9}")
     for threads in args.threads:
