@@ -1,3 +1,4 @@
+import copy
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,7 @@ from pipelines.export import (
     export_onnx,
     load_onnx_detector,
 )
+from pipelines.export.onnx_artifact import check_parity
 
 META = {"model_version": "7", "threshold": "0.99", "cf_ms": "3", "input_layout": "[batch, joint, step*feature]",
         "feature_version": "ver4", "training_data_sha256": "[]", "detector": "test"}
@@ -88,10 +90,6 @@ def test_failed_parity_publishes_nothing(tmp_path: Path, windows, monkeypatch):
 
 def test_parity_is_measured_against_the_graph_in_float64(artifact: Path, windows):
     """The reference is the model's exact function, not torch's float32 rounding of it."""
-    import copy
-
-    from pipelines.export.onnx_artifact import check_parity
-
     exact = copy.deepcopy(_graph()).double().eval()
     with torch.inference_mode():
         p_exact = exact(torch.from_numpy(windows).double()).numpy()

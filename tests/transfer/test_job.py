@@ -4,6 +4,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+import pipelines.export.onnx_artifact as artifact
 from fleet.cli import app
 from pipelines.acceptance.gates import load_gates
 from pipelines.evaluate import evaluate_many
@@ -107,8 +108,6 @@ def test_cli_exit_codes(transfer_data, tmp_path):
 
 def test_an_export_that_fails_after_the_gates_passed_is_an_error_that_keeps_the_verdict(transfer_data, tmp_path,
                                                                                         monkeypatch):
-    import pipelines.export.onnx_artifact as artifact
-
     monkeypatch.setattr(artifact, "PARITY_TOLERANCE", -1.0)  # inject the fault: no export can pass parity
     out = tmp_path / "cli"
     args = _cli_args(transfer_data, out, _gates(tmp_path)) + ["--batch-size", "64", "--threads", "1"]
