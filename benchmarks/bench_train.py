@@ -1,9 +1,10 @@
-"""MNN training throughput: the batched MNN (one bmm per layer) vs six nn.Sequential in a loop.
+"""MNN training throughput: the batched MNN vs six nn.Sequential in a loop.
 
 All train on the same in-memory Ver4 windows in this process (random batches by index_select, forward,
 cross-entropy, backward, fused Adam step) and are reported in samples/s with their ratios, for several
-batch sizes and torch thread counts: the batched MNN as it trains (BatchNorm and dL/dW in the C
-kernels of pipelines.models.native), the same network on its torch BatchNorm path, and the naive one;
+batch sizes and torch thread counts: the batched MNN as it trains (the whole network in one C kernel
+call per direction, chain.c), the same network one layer call at a time (BatchNorm and dL/dW in the
+C kernels of batchnorm.c, the products in torch.bmm), on its torch BatchNorm path, and the naive one;
 then the batched MNN through the Lightning loop of pipelines.train (its per-step overhead), at the
 `fast` preset's batch (512, what every committed model trains with) and at 4096. At 512 a step is
 bound by per-op dispatch, not by arithmetic.
@@ -101,17 +102,19 @@ def main() -> None:
     print(f"MNN training, Ver4 (5 855 parameters), {args.windows} windows, float32, {kernels}, "
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
     print(f"machine reference: 256 x 256 float32 matmul at {dense_gmacs():.1f} GMAC/s on 1 thread")
-    print(f"{'threads':>7} {'batch':>6} {'batched /s':>12} {'torch BN /s':>12} {'naive /s':>10} "
-          f"{'vs torch BN':>11} {'vs naive':>8} {'vs TF 47k':>9}")
+    print(f"{'threads':>7} {'batch':>6} {'batched /s':>12} {'per layer /s':>12} {'torch BN /s':>12} "
+          f"{'naive /s':>10} {'vs layer':>8} {'vs naive':>8} {'vs TF 47k':>9} {'vs budget':>9}")
     for threads in args.threads:
         torch.set_num_threads(threads)
         for batch in args.batch:
             fast = train_rate(build_network("mnn", 4), data, batch)
+            with native.layer_by_layer():
+                layer = train_rate(build_network("mnn", 4), data, batch)
             with native.disabled():
                 torch_bn = train_rate(build_network("mnn", 4), data, batch)
             naive = train_rate(NaiveMNN(4), data, batch)
-            print(f"{threads:>7} {batch:>6} {fast:>12,.0f} {torch_bn:>12,.0f} {naive:>10,.0f} "
-                  f"{fast / torch_bn:>10.2f}x {fast / naive:>7.1f}x {fast / PAPER_TF:>8.1f}x")
+            print(f"{threads:>7} {batch:>6} {fast:>12,.0f} {layer:>12,.0f} {torch_bn:>12,.0f} {naive:>10,.0f} "
+                  f"{fast / layer:>7.2f}x {fast / naive:>7.1f}x {fast / PAPER_TF:>8.1f}x {fast / BUDGET:>8.2f}x")
     preset = resolve_config().batch_size
     for threads in args.threads:
         for batch in sorted({preset, 4096}):

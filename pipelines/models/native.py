@@ -1,15 +1,23 @@
-"""The networks' training kernels (batchnorm.c), compiled on first use and called through ctypes.
+"""The networks' training kernels (batchnorm.c, chain.c), compiled on first use and called through ctypes.
 
-A training step of the MNN at the batch sizes we train with is bound by the number of torch calls
-and memory passes rather than by arithmetic: the torch BatchNorm of `nn._LinearBatchNormTrain`
-makes about ten elementwise passes per layer and direction, and torch.bmm is slow for dL/dW (a
-product over the long batch axis). `batchnorm.c` does the BatchNorm forward in one call per layer
-and the BatchNorm backward plus dL/dW in one more, each channel's row start to end in cache;
-torch.bmm still does z = W h and dL/dh. Results do not depend on the number of threads.
+A training step of the MNN at the batch sizes we train with is bound by memory passes and the
+number of torch calls rather than by arithmetic. Two kernel sets, one library:
+
+- chain.c runs the MNN's whole training step, every Linear → BatchNorm (→ ReLU) layer and the
+  logits, in one call per direction (`chain_forward`, `chain_backward`): one pass over the batch per
+  layer and direction, in tasks of windows whose buffers stay in L1. Its buffers live in a
+  `ChainWorkspace` kept by the network, because fresh multi-megabyte buffers cost a page fault per
+  4 KiB every step. Chains wider than its limits (`chain_fits`) go layer by layer.
+- batchnorm.c does one layer at a time around torch.bmm (z = W h, dL/dh): the BatchNorm forward
+  in one call and the BatchNorm backward plus dL/dW in another. The FC network and chains the
+  chain kernel does not take train this way.
+
+Results do not depend on the number of threads: every reduction is split into fixed tasks that
+are merged in a fixed order.
 
 The shared object is built with the C compiler Python was built with (`cc` otherwise), OpenMP
 (resolving to the libgomp torch has already loaded), into the kernel cache folder under a name
-keyed by the source, the compiler, the flags and the CPU's feature flags; it is written under a
+keyed by the sources, the compiler, the flags and the CPU's feature flags; it is written under a
 temporary name and renamed, so a half-written library is never loaded. Without a compiler, or
 with COBOT_FLEET_NATIVE=0, `kernels()` returns None and the networks train on the torch reference
 path (same function, slower); the reason is logged once.
@@ -27,9 +35,11 @@ import shutil
 import subprocess
 import sysconfig
 import tempfile
-from collections.abc import Iterator
+import weakref
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import torch
 
@@ -37,15 +47,42 @@ from pipelines.dynamics.friction import kernel_cache_root
 
 log = logging.getLogger(__name__)
 
-SOURCE = Path(__file__).with_name("batchnorm.c")
+#: Kernel sources, compiled together into one library.
+SOURCES = (Path(__file__).with_name("batchnorm.c"), Path(__file__).with_name("chain.c"))
 FLAGS = ("-O3", "-march=native", "-ffp-contract=fast", "-fno-math-errno", "-fopenmp", "-fPIC", "-shared")
 #: Environment switch: "0" forces the torch reference path.
 ENV_SWITCH = "COBOT_FLEET_NATIVE"
 
 _I64, _PTR, _F32, _INT = ctypes.c_int64, ctypes.c_void_p, ctypes.c_float, ctypes.c_int
+
+
+class ChainLayer(ctypes.Structure):
+    """chain.c's chain_layer: one Linear → BatchNorm (→ ReLU) layer of J joints and its buffers."""
+
+    _fields_ = [(name, _I64) for name in ("joints", "n_in", "n_out", "relu")] + [
+        (name, _PTR) for name in ("weight", "gamma", "beta", "bias", "weight_t", "running_mean", "running_var", "z",
+                                  "mean", "rstd", "grad_weight", "grad_gamma", "grad_beta")]
+
+
+class ChainHead(ctypes.Structure):
+    """chain.c's chain_head: the final Linear layer (logits) and its gradients."""
+
+    _fields_ = [("n_in", _I64), ("n_out", _I64)] + [
+        (name, _PTR) for name in ("weight", "bias", "weight_t", "grad_weight", "grad_bias")]
+
+
+class ChainInput(ctypes.Structure):
+    """chain.c's chain_input: the windows [batch, joints, features] with their strides (in floats)."""
+
+    _fields_ = [("data", _PTR), ("sb", _I64), ("sj", _I64), ("si", _I64)]
+
+
+_LAYERS, _HEAD, _INPUT = ctypes.POINTER(ChainLayer), ctypes.POINTER(ChainHead), ctypes.POINTER(ChainInput)
 _SIGNATURES = {
     "bn_forward": [_I64, _I64] + [_PTR] * 4 + [_INT, _F32, _F32] + [_PTR] * 6 + [_INT],
     "lbn_backward": [_I64] * 4 + [_PTR] + [_I64] * 3 + [_PTR] * 6 + [_INT] + [_PTR] * 6 + [_INT],
+    "chain_forward": [_I64, _LAYERS, _HEAD, _INPUT, _PTR, _I64, _F32, _F32, _PTR, _PTR, _INT],
+    "chain_backward": [_I64, _LAYERS, _HEAD, _PTR, _I64] + [_PTR] * 5 + [_INT],
 }
 
 
@@ -73,22 +110,23 @@ def _cpu_flags() -> bytes:
 
 def library_path(compiler: str) -> Path:
     """Return where the library for this source, compiler, flags and CPU lives in the kernel cache."""
-    digest = hashlib.sha256(SOURCE.read_bytes())
+    digest = hashlib.sha256(b"".join(source.read_bytes() for source in SOURCES))
     for part in (compiler, *FLAGS):
         digest.update(part.encode() + b"\0")
     digest.update(_cpu_flags())
-    return kernel_cache_root() / "native" / f"batchnorm-{digest.hexdigest()[:20]}.so"
+    return kernel_cache_root() / "native" / f"training-kernels-{digest.hexdigest()[:20]}.so"
 
 
 def build(target: Path, compiler: str) -> Path:
-    """Compile SOURCE into `target` (atomically: temporary name, then rename); return `target`."""
+    """Compile SOURCES into `target` (atomically: temporary name, then rename); return `target`."""
     target.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=target.parent) as scratch:
         partial = Path(scratch) / target.name
-        result = subprocess.run([compiler, *FLAGS, str(SOURCE), "-o", str(partial), "-lm"],
+        result = subprocess.run([compiler, *FLAGS, *map(str, SOURCES), "-o", str(partial), "-lm"],
                                 capture_output=True, text=True, timeout=120)
         if result.returncode != 0:
-            raise NativeBuildError(f"{compiler} failed on {SOURCE.name}: {result.stderr.strip()[-2000:]}")
+            names = " and ".join(source.name for source in SOURCES)
+            raise NativeBuildError(f"{compiler} failed on {names}: {result.stderr.strip()[-2000:]}")
         os.replace(partial, target)
     return target
 
@@ -100,6 +138,12 @@ def _load(path: Path) -> ctypes.CDLL:
         function.argtypes, function.restype = argtypes, None
     library.lbn_chunk.argtypes, library.lbn_chunk.restype = [], _I64
     library.chunk = int(library.lbn_chunk())  # windows per dL/dW chunk: sizes the scratch below
+    for name in ("chain_task", "chain_ld", "chain_slack", "chain_vector", "chain_max_in", "chain_max_out"):
+        getattr(library, name).argtypes, getattr(library, name).restype = [], _I64
+    library.task, library.ld, library.vector = (int(f()) for f in (library.chain_task, library.chain_ld,
+                                                                   library.chain_vector))
+    library.slack = int(library.chain_slack())
+    library.max_in, library.max_out = int(library.chain_max_in()), int(library.chain_max_out())
     return library
 
 
@@ -115,6 +159,20 @@ def disabled() -> Iterator[None]:
         yield
     finally:
         _disabled -= 1
+
+
+_layer_by_layer = 0
+
+
+@contextmanager
+def layer_by_layer() -> Iterator[None]:
+    """Within the block, `chain_fits` says no: the MNN trains one layer call at a time (benchmarks, tests)."""
+    global _layer_by_layer
+    _layer_by_layer += 1
+    try:
+        yield
+    finally:
+        _layer_by_layer -= 1
 
 
 def kernels() -> ctypes.CDLL | None:
@@ -176,3 +234,169 @@ def lbn_backward(library: ctypes.CDLL, h: torch.Tensor, z: torch.Tensor, y: torc
                          grad_z.data_ptr(), grad_w.data_ptr(), at, at + 4 * joints * n_out, scratch.data_ptr(),
                          work.data_ptr(), threads)
     return grad_z, grad_w, grads[0], grads[1]
+
+
+def chain_fits(library: ctypes.CDLL, layers: Sequence[Any], head_weight: torch.Tensor) -> bool:
+    """Return whether `chain_forward` takes this chain: widths within the kernel's limits, each
+    layer's joints reading the previous layer's rows, one BatchNorm eps and momentum."""
+    if _layer_by_layer:
+        return False
+    head_out, head_in = head_weight.shape[-2:]
+    rows = None
+    for layer in layers:
+        joints, n_out, n_in = layer.weight.shape
+        if n_in > library.max_in or n_out > library.max_out or (rows is not None and joints * n_in != rows):
+            return False
+        rows = joints * n_out
+    same_norm = len({(layer.eps, layer.momentum) for layer in layers}) == 1
+    return same_norm and head_in == rows and head_in <= library.max_in and head_out <= library.max_out
+
+
+def _tasks(library: ctypes.CDLL, batch: int) -> int:
+    return -(-batch // library.task)
+
+
+def _chain_layers(layers: Sequence[Any], saved: Sequence[torch.Tensor], scratch: torch.Tensor,
+                  grads: Sequence[Sequence[torch.Tensor]] | None = None) -> ctypes.Array[ChainLayer]:
+    """Describe the layers (parameters, running statistics, saved z/mean/rstd, gradients) for chain.c;
+    `scratch` has room for every layer's transposed weights."""
+    described = (ChainLayer * len(layers))()
+    at = scratch.data_ptr()
+    state = [saved[1 + 3 * i: 4 + 3 * i] for i in range(len(layers))]
+    for slot, layer, (z, mean, rstd), grad in zip(described, layers, state, grads or [None] * len(layers),
+                                                  strict=True):
+        joints, n_out, n_in = layer.weight.shape
+        slot.joints, slot.n_in, slot.n_out, slot.relu = joints, n_in, n_out, int(layer.relu)
+        slot.weight, slot.gamma, slot.beta = (t.data_ptr() for t in (layer.weight, layer.bn_weight, layer.bn_bias))
+        slot.bias, slot.running_mean = layer.bias.data_ptr(), layer.running_mean.data_ptr()
+        slot.running_var, slot.z, slot.mean, slot.rstd = (t.data_ptr() for t in (layer.running_var, z, mean, rstd))
+        slot.weight_t, at = at, at + 4 * layer.weight.numel()
+        if grad is not None:
+            slot.grad_weight, slot.grad_gamma, slot.grad_beta = (t.data_ptr() for t in grad)
+    return described
+
+
+def _chain_head(layers: Sequence[Any], head_weight: torch.Tensor, scratch: torch.Tensor, bias: int = 0,
+                grads: Sequence[torch.Tensor] = ()) -> ChainHead:
+    head_out, head_in = head_weight.shape[-2:]
+    weight_t = scratch.data_ptr() + 4 * sum(layer.weight.numel() for layer in layers)
+    return ChainHead(head_in, head_out, head_weight.data_ptr(), bias, weight_t, *(g.data_ptr() for g in grads))
+
+
+def _weight_count(layers: Sequence[Any], head_weight: torch.Tensor) -> int:
+    return sum(layer.weight.numel() for layer in layers) + head_weight.numel()
+
+
+def _chain_input(x: torch.Tensor) -> ChainInput:
+    return ChainInput(x.data_ptr(), *x.stride())
+
+
+def _channels(layer: Any) -> int:
+    return layer.weight.shape[0] * layer.weight.shape[1]
+
+
+class _Lease:
+    """Held by one forward's autograd context while its saved activations live in a workspace."""
+
+
+class ChainWorkspace:
+    """Buffers of `chain_forward` / `chain_backward`, kept from one training step to the next.
+
+    Fresh multi-megabyte buffers cost a page fault per 4 KiB on first touch, which took most of a
+    step's time at batch 4096. The saved activations are lent to one forward at a time: while its
+    lease lives (until its backward has run, or its graph is dropped), another forward gets fresh
+    buffers, so saved activations are never overwritten. Not copied with the network.
+    """
+
+    def __init__(self) -> None:
+        self._state_key: tuple[int, ...] | None = None
+        self._state: list[torch.Tensor] = []
+        self._lent: Callable[[], _Lease | None] = lambda: None
+        self._scratch: dict[str, torch.Tensor] = {}
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> ChainWorkspace:
+        return ChainWorkspace()
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__init__()  # type: ignore[misc]
+
+    def lend_state(self, library: ctypes.CDLL, layers: Sequence[Any],
+                   batch: int) -> tuple[list[torch.Tensor], _Lease | None]:
+        """Return the buffers one forward saves for its backward (see `chain_forward`) and the lease
+        that keeps them (None: fresh buffers)."""
+        key = (_tasks(library, batch), *map(_channels, layers))
+        if self._lent() is not None:
+            return _new_state(library, layers, batch), None
+        if key != self._state_key:
+            self._state, self._state_key = _new_state(library, layers, batch), key
+        lease = _Lease()
+        self._lent = weakref.ref(lease)
+        return self._state, lease
+
+    def scratch(self, name: str, size: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+        """Return a reusable buffer of `size` elements (contents undefined)."""
+        buffer = self._scratch.get(name)
+        if buffer is None or buffer.numel() < size or buffer.dtype != dtype:
+            buffer = self._scratch[name] = torch.empty(size, dtype=dtype)
+        return buffer[:size]
+
+
+def _new_state(library: ctypes.CDLL, layers: Sequence[Any], batch: int) -> list[torch.Tensor]:
+    tasks = _tasks(library, batch)
+    first = layers[0].weight.shape[0] * layers[0].weight.shape[2]
+    # the transposed windows, with room past the last row (chain.c's SLACK) for whole blocks of rows
+    saved = [torch.empty(tasks * first * library.ld + library.slack * library.ld)]
+    saved[0][tasks * first * library.ld:].zero_()
+    for layer in layers:
+        saved += [torch.empty(tasks, _channels(layer), library.ld), torch.empty(_channels(layer)),
+                  torch.empty(_channels(layer))]
+    return saved
+
+
+def chain_forward(library: ctypes.CDLL, x: torch.Tensor, layers: Sequence[Any], head_weight: torch.Tensor,
+                  head_bias: torch.Tensor, workspace: ChainWorkspace,
+                  ) -> tuple[torch.Tensor, list[torch.Tensor], _Lease | None]:
+    """Training-mode forward of the whole chain on windows x [B, J, in]; return logits [B, out], what
+    `chain_backward` needs (the windows transposed into task blocks, then each layer's z, batch mean
+    and 1/σ), and the workspace lease that keeps those (hold it until the backward has run).
+    Running statistics are updated in place.
+
+    float32 CPU tensors, parameters contiguous; `chain_fits` has accepted the chain (the caller checks).
+    """
+    batch, tasks = x.shape[0], _tasks(library, x.shape[0])
+    saved, lease = workspace.lend_state(library, layers, batch)
+    scratch = workspace.scratch("weight_t", _weight_count(layers, head_weight))
+    head = _chain_head(layers, head_weight, scratch, head_bias.data_ptr())
+    logits = torch.empty(batch, head_weight.shape[-2])
+    moments = workspace.scratch("moments", tasks * max(map(_channels, layers)) * 3, torch.float64)
+    library.chain_forward(len(layers), _chain_layers(layers, saved, scratch), ctypes.byref(head),
+                          ctypes.byref(_chain_input(x)), saved[0].data_ptr(), batch, layers[0].eps,
+                          layers[0].momentum, logits.data_ptr(), moments.data_ptr(), torch.get_num_threads())
+    return logits, saved, lease
+
+
+def chain_backward(library: ctypes.CDLL, layers: Sequence[Any], saved: Sequence[torch.Tensor],
+                   head_weight: torch.Tensor, grad_logits: torch.Tensor,
+                   workspace: ChainWorkspace) -> tuple[list[torch.Tensor], list[list[torch.Tensor]]]:
+    """Return the head's [dL/dW, dL/db] and, per layer, [dL/dW, dL/dγ, dL/dβ] from dL/dlogits [B, out]
+    and what `chain_forward` saved."""
+    batch, tasks = grad_logits.shape[0], _tasks(library, grad_logits.shape[0])
+    head_out, head_in = head_weight.shape[-2:]
+    grads = [[torch.empty_like(layer.weight), torch.empty_like(layer.bn_weight), torch.empty_like(layer.bn_bias)]
+             for layer in layers]
+    head_grads = [torch.empty_like(head_weight), torch.empty(head_out)]
+    scratch = workspace.scratch("weight_t", _weight_count(layers, head_weight))
+    head = _chain_head(layers, head_weight, scratch, grads=head_grads)
+    widest = max(map(_channels, layers))
+    largest = max([layer.weight.numel() for layer in layers] + [head_out * (head_in + 1)])
+    dy_a = workspace.scratch("dy_a", tasks * widest * library.ld)
+    dy_b = workspace.scratch("dy_b", tasks * widest * library.ld)
+    sums, parts = workspace.scratch("sums", tasks * widest * 2), workspace.scratch("parts", tasks * largest)
+    grad_logits = grad_logits.contiguous()
+    library.chain_backward(len(layers), _chain_layers(layers, saved, scratch, grads), ctypes.byref(head),
+                           saved[0].data_ptr(), batch, grad_logits.data_ptr(), dy_a.data_ptr(),
+                           dy_b.data_ptr(), sums.data_ptr(), parts.data_ptr(), torch.get_num_threads())
+    return head_grads, grads

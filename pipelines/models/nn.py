@@ -16,9 +16,10 @@ All take windows float32 [batch, 6 joints, 5 steps × F] and return 2 logits [ba
   the same parameters and the same function as Conv1d → BatchNorm1d, ~2.2x faster on CPU, where
   Conv1d and BatchNorm1d over a length-5 axis are slow. Evaluation (and the ONNX export) uses the
   Conv1d layers.
-Training-mode Linear → BatchNorm layers run their BatchNorm and dL/dW in the C kernels of
-`pipelines.models.native` (float32 on the CPU) and fall back to `_LinearBatchNormTrain`, the torch
-reference of the same function, where those are unavailable or disabled.
+In training (float32 on the CPU) the MNN runs as one C kernel call per direction (`_ChainNative`,
+chain.c), and other Linear → BatchNorm layers run their BatchNorm and dL/dW in the C kernels of
+batchnorm.c; both fall back to `_LinearBatchNormTrain`, the torch reference of the same function,
+where the kernels are unavailable or disabled (`pipelines.models.native`).
 `NaiveMNN` (six nn.Sequential in a Python loop) exists only as the reference for tests and the
 training benchmark.
 """
@@ -120,6 +121,39 @@ class _LinearBatchNormNative(torch.autograd.Function):
         if ctx.needs_input_grad[0]:
             d_h = torch.bmm(weight.transpose(1, 2), dz.view(h.shape[0], -1, h.shape[2]))
         return d_h, d_w, d_gamma, d_beta, None, None
+
+
+class _ChainNative(torch.autograd.Function):
+    """A whole chain of `JointLinearBN` layers and a `BatchedLinear` head (the MNN) in training mode,
+    in one kernel call per direction (`native.chain_forward` / `chain_backward`, chain.c).
+
+    The same function as the layers one by one; the Linear biases before BatchNorm get no gradient.
+    The kernels read the layers' parameters and running statistics through `layers`; the parameter
+    tensors are passed as well so that autograd knows what the gradients are for.
+    """
+
+    @staticmethod
+    def forward(ctx: Any, x: torch.Tensor, layers: list[JointLinearBN], library: Any,
+                workspace: native.ChainWorkspace, head_weight: torch.Tensor, head_bias: torch.Tensor,
+                *params: torch.Tensor) -> torch.Tensor:
+        logits, saved, ctx.lease = native.chain_forward(library, x, layers, head_weight, head_bias, workspace)
+        ctx.layers, ctx.library, ctx.workspace, ctx.from_workspace = layers, library, workspace, ctx.lease is not None
+        ctx.save_for_backward(head_weight, head_bias, *params, *saved)
+        return logits
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx: Any, grad_logits: torch.Tensor) -> tuple[Any, ...]:
+        if ctx.from_workspace and ctx.lease is None:
+            raise RuntimeError("backward twice through one MNN training step is not supported: its saved "
+                               "activations were handed back to the workspace after the first")
+        head_weight, head_bias, *rest = ctx.saved_tensors
+        saved = rest[3 * len(ctx.layers):]
+        (d_head_w, d_head_b), grads = native.chain_backward(ctx.library, ctx.layers, saved, head_weight,
+                                                            grad_logits, ctx.workspace)
+        ctx.lease = None  # the saved activations may be reused by the next forward
+        return (None, None, None, None, d_head_w, d_head_b.view_as(head_bias),
+                *[g for layer in grads for g in layer])
 
 
 class BatchedLinear(nn.Module):
@@ -248,7 +282,28 @@ class MNN(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Return logits [batch, 2] for windows [batch, 6, 5F]."""
         _check_windows(x, self.width)
+        if self.training:
+            logits = self._forward_chain(x)
+            if logits is not None:
+                return logits
         return self.forward_feature_major(x.permute(1, 2, 0))  # [6, 5F, batch] view, no copy
+
+    def _forward_chain(self, x: torch.Tensor) -> torch.Tensor | None:
+        """Training forward as one kernel call (`_ChainNative`), or None where the kernels do not apply."""
+        library = native.kernels()
+        layers = [*self.modules_net, *self.concat.hidden]
+        head = self.concat.logits
+        tensors = [x, head.weight, head.bias] + [t for layer in layers for t in (layer.weight, layer.bn_weight)]
+        if (library is None or x.shape[0] < 2 or x.requires_grad
+                or any(t.dtype != torch.float32 or t.device.type != "cpu" for t in tensors)
+                or not native.chain_fits(library, layers, head.weight)):
+            return None
+        for layer in layers:
+            layer.num_batches_tracked += 1
+        params = [p for layer in layers for p in (layer.weight, layer.bn_weight, layer.bn_bias)]
+        if "_chain_workspace" not in self.__dict__:
+            self._chain_workspace = native.ChainWorkspace()
+        return _ChainNative.apply(x, layers, library, self._chain_workspace, head.weight, head.bias, *params)
 
     def forward_feature_major(self, h: torch.Tensor, input_affine: Affine | None = None) -> torch.Tensor:
         """Return logits [batch, 2] for windows laid out [6, 5F, batch] (the fast scoring layout)."""

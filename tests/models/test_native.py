@@ -1,3 +1,4 @@
+import copy
 import logging
 import shutil
 
@@ -128,7 +129,7 @@ def test_the_environment_switch_turns_the_kernels_off(fresh_library, monkeypatch
 def test_a_failed_build_names_the_error_and_leaves_no_library(fresh_library, monkeypatch):
     broken = fresh_library / "broken.c"
     broken.write_text("this is not C\n")
-    monkeypatch.setattr(native, "SOURCE", broken)
+    monkeypatch.setattr(native, "SOURCES", (broken,))
     compiler = native._compiler()
     target = native.library_path(compiler)
     with pytest.raises(native.NativeBuildError, match="broken.c"):
@@ -140,9 +141,106 @@ def test_a_failed_build_names_the_error_and_leaves_no_library(fresh_library, mon
 @needs_compiler
 def test_the_library_is_built_once_into_the_cache_and_reused(fresh_library):
     library = native.kernels()
-    built = list(fresh_library.rglob("batchnorm-*.so"))
+    built = list(fresh_library.rglob("training-kernels-*.so"))
     assert library is not None and len(built) == 1
     stamp = built[0].stat().st_mtime_ns
     native._library.cache_clear()
     assert native.kernels() is not None
     assert built[0].stat().st_mtime_ns == stamp
+
+
+def _mnn_step(network, x, y):
+    """One training forward/backward; return logits, gradients and buffers (float64 copies)."""
+    network.zero_grad(set_to_none=True)
+    logits = network(x)
+    F.cross_entropy(logits, y).backward()
+    grads = {n: p.grad.clone() for n, p in network.named_parameters() if p.grad is not None}
+    return logits.detach().clone(), grads, {n: b.clone() for n, b in network.named_buffers()}
+
+
+def _windows(batch, width=20, seed=2):
+    gen = torch.Generator().manual_seed(seed)
+    x = torch.rand(batch, 6, width, generator=gen) * 2 - 1
+    return x, (torch.rand(batch, generator=gen) < 0.3).long()
+
+
+@needs_compiler
+def test_the_mnn_trains_through_the_whole_chain_kernel():
+    network = build_network("mnn", 4)
+    assert type(network(torch.rand(64, 6, 20)).grad_fn).__name__ == "_ChainNativeBackward"
+    wide = build_network("mnn", 4, hidden=20)  # wider than the chain kernel takes: layer by layer
+    assert type(wide(torch.rand(64, 6, 20)).grad_fn).__name__ != "_ChainNativeBackward"
+    with native.layer_by_layer():
+        assert type(network(torch.rand(64, 6, 20)).grad_fn).__name__ != "_ChainNativeBackward"
+
+
+@needs_compiler
+@pytest.mark.parametrize(("features", "arch", "batch"), [(4, {}, 2), (4, {}, 129), (5, {}, 1000),
+                                                         (2, {"concat_layers": 1}, 300), (3, {"hidden": 16}, 17)])
+def test_the_chain_kernel_matches_the_layer_by_layer_step(features, arch, batch):
+    """Logits, every gradient and the running statistics agree with the torch path (float32 rounding)."""
+    x, y = _windows(batch, 5 * features)
+    chain = _mnn_step(build_network("mnn", features, seed=4, **arch), x, y)
+    with native.disabled():
+        reference = _mnn_step(build_network("mnn", features, seed=4, **arch), x, y)
+    assert chain[1].keys() == reference[1].keys()
+    torch.testing.assert_close(chain[0], reference[0], rtol=1e-5, atol=1e-5)
+    scale = max(g.abs().max().item() for g in reference[1].values())
+    for name, g in reference[1].items():
+        assert (chain[1][name] - g).abs().max().item() <= 1e-5 * scale, name
+    for name, b in reference[2].items():
+        torch.testing.assert_close(chain[2][name], b, rtol=1e-5, atol=1e-6, msg=name)
+
+
+@needs_compiler
+def test_chain_results_do_not_depend_on_the_thread_count_or_the_input_strides():
+    x, y = _windows(1000)  # not a multiple of the kernel's task of windows
+    strided = x.transpose(0, 1).contiguous().transpose(0, 1)  # same values, batch not the outer axis
+    assert not strided.is_contiguous()
+    results, threads_before = [], torch.get_num_threads()
+    try:
+        for threads, windows in ((1, x), (2, x), (2, strided)):
+            torch.set_num_threads(threads)
+            results.append(_mnn_step(build_network("mnn", 4, seed=6), windows, y))
+    finally:
+        torch.set_num_threads(threads_before)
+    for other in results[1:]:
+        assert torch.equal(other[0], results[0][0])
+        for part in (1, 2):
+            assert other[part].keys() == results[0][part].keys()
+            assert all(torch.equal(other[part][n], t) for n, t in results[0][part].items())
+
+
+@needs_compiler
+def test_a_second_forward_before_the_backward_does_not_overwrite_the_first():
+    x1, y1 = _windows(300, seed=1)
+    x2, y2 = _windows(300, seed=2)
+    network = build_network("mnn", 4, seed=5)
+    loss1 = F.cross_entropy(network(x1), y1)
+    loss2 = F.cross_entropy(network(x2), y2)  # the workspace is lent to the first: fresh buffers
+    (grad1,) = torch.autograd.grad(loss1, [network.modules_net[0].weight])
+    (grad2,) = torch.autograd.grad(loss2, [network.modules_net[0].weight])
+    for x, y, grad in ((x1, y1, grad1), (x2, y2, grad2)):
+        alone = build_network("mnn", 4, seed=5)
+        (expected,) = torch.autograd.grad(F.cross_entropy(alone(x), y), [alone.modules_net[0].weight])
+        torch.testing.assert_close(grad, expected, rtol=1e-5, atol=1e-7)
+
+
+@needs_compiler
+def test_a_second_backward_through_one_step_is_refused_not_silently_wrong():
+    network = build_network("mnn", 4)
+    x, y = _windows(200)
+    loss = F.cross_entropy(network(x), y)
+    loss.backward(retain_graph=True)
+    with pytest.raises(RuntimeError, match="backward twice"):
+        loss.backward()
+
+
+@needs_compiler
+def test_a_copied_network_gets_its_own_workspace():
+    network = build_network("mnn", 4)
+    x, y = _windows(200)
+    F.cross_entropy(network(x), y).backward()
+    twin = copy.deepcopy(network)
+    assert twin._chain_workspace is not network._chain_workspace
+    assert not twin._chain_workspace._scratch
