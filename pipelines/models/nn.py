@@ -240,6 +240,10 @@ class JointLinearBN(BatchedLinear):
         norm.num_batches_tracked.copy_(self.num_batches_tracked)
 
 
+def _cpu_float32(t: torch.Tensor) -> bool:
+    return t.dtype == torch.float32 and t.device.type == "cpu"
+
+
 def _check_windows(x: torch.Tensor, width: int) -> None:
     if x.dim() != 3 or x.shape[1] != N_JOINTS or x.shape[2] != width:
         raise ValueError(f"windows must be [batch, {N_JOINTS}, {width}], got {tuple(x.shape)}")
@@ -293,9 +297,10 @@ class MNN(nn.Module):
         library = native.kernels()
         layers = [*self.modules_net, *self.concat.hidden]
         head = self.concat.logits
-        tensors = [x, head.weight, head.bias] + [t for layer in layers for t in (layer.weight, layer.bn_weight)]
-        if (library is None or x.shape[0] < 2 or x.requires_grad
-                or any(t.dtype != torch.float32 or t.device.type != "cpu" for t in tensors)
+        read = [head.weight, head.bias] + [t for layer in layers for t in (
+            layer.weight, layer.bias, layer.bn_weight, layer.bn_bias, layer.running_mean, layer.running_var)]
+        if (library is None or x.shape[0] < 2 or x.requires_grad or not _cpu_float32(x)
+                or not all(_cpu_float32(t) and t.is_contiguous() for t in read)
                 or not native.chain_fits(library, layers, head.weight)):
             return None
         for layer in layers:
