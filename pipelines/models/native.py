@@ -37,7 +37,7 @@ import sysconfig
 import tempfile
 import weakref
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import AbstractContextManager, contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -147,37 +147,32 @@ def _load(path: Path) -> ctypes.CDLL:
     return library
 
 
-_disabled = 0
+#: Nesting depth of each switch's `with` blocks (see `disabled` and `layer_by_layer`).
+_switches = {"disabled": 0, "layer_by_layer": 0}
 
 
 @contextmanager
-def disabled() -> Iterator[None]:
+def _switched_on(name: str) -> Iterator[None]:
+    _switches[name] += 1
+    try:
+        yield
+    finally:
+        _switches[name] -= 1
+
+
+def disabled() -> AbstractContextManager[None]:
     """Within the block, `kernels()` returns None: the networks train on the torch reference path."""
-    global _disabled
-    _disabled += 1
-    try:
-        yield
-    finally:
-        _disabled -= 1
+    return _switched_on("disabled")
 
 
-_layer_by_layer = 0
-
-
-@contextmanager
-def layer_by_layer() -> Iterator[None]:
+def layer_by_layer() -> AbstractContextManager[None]:
     """Within the block, `chain_fits` says no: the MNN trains one layer call at a time (benchmarks, tests)."""
-    global _layer_by_layer
-    _layer_by_layer += 1
-    try:
-        yield
-    finally:
-        _layer_by_layer -= 1
+    return _switched_on("layer_by_layer")
 
 
 def kernels() -> ctypes.CDLL | None:
     """Return the loaded kernel library (built on first use), or None for the torch path."""
-    return None if _disabled else _library()
+    return None if _switches["disabled"] else _library()
 
 
 @functools.cache
@@ -239,7 +234,7 @@ def lbn_backward(library: ctypes.CDLL, h: torch.Tensor, z: torch.Tensor, y: torc
 def chain_fits(library: ctypes.CDLL, layers: Sequence[Any], head_weight: torch.Tensor) -> bool:
     """Return whether `chain_forward` takes this chain: widths within the kernel's limits, each
     layer's joints reading the previous layer's rows, one BatchNorm eps and momentum."""
-    if _layer_by_layer:
+    if _switches["layer_by_layer"]:
         return False
     head_out, head_in = head_weight.shape[-2:]
     rows = None
