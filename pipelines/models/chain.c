@@ -7,17 +7,19 @@
    into tasks of TASK windows, and a task's work on one layer (its input rebuilt from the previous
    layer's saved product z and batch statistics, the product, the statistics; in backward dL/dz,
    dL/dW, dL/dh and the previous layer's BatchNorm sums) runs on buffers that stay in L1. Only the
-   pre-BatchNorm products z (forward) and dL/dy (backward) of each layer go through memory.
+   transposed windows, the pre-BatchNorm products z (forward) and dL/dy (backward) of each layer
+   go through memory.
    BatchNorm needs the whole batch's statistics before the next layer can start, so layers are
    separated by a barrier and a merge.
 
    Layout: activations are stored task by task, [task, channel, LD] (joint j's output o is
-   channel j·out + o; a row holds TASK windows and a vector of padding), so that a task's rows
-   are contiguous; the windows are read with any strides
-   ([batch, joints, features] as the data module gives them). Weights are used transposed, [J, in,
-   out] (the caller's weight_t scratch, filled here), so that one joint's broadcasts come off one pointer. Layer l's joint j reads
-   rows j·in … j·in + in − 1 of layer l − 1, so the MNN's joint stage (6 × 1 outputs) feeds the
-   concatenate network (1 × 6 inputs) without a copy.
+   channel j·out + o; a row holds TASK windows and a vector of padding), so that a task's rows are
+   contiguous. The windows are read with any strides ([batch, joints, features] as the data module
+   gives them) and transposed once per task into such a block, which the backward reuses. Weights
+   are used transposed, [J, in, out] (the caller's weight_t scratch, filled here), so that one
+   joint's broadcasts come off one pointer. Layer l's joint j reads channels j·in … j·in + in − 1
+   of layer l − 1, so the MNN's joint stage (6 × 1 outputs) feeds the concatenate network (1 × 6
+   inputs) without a copy.
 
    Determinism: every reduction is per task, and tasks are merged in task order (BatchNorm moments
    by Chan's formula in double), so results do not depend on the number of threads.
