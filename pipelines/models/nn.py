@@ -300,6 +300,7 @@ class MNN(nn.Module):
         read = [head.weight, head.bias] + [t for layer in layers for t in (
             layer.weight, layer.bias, layer.bn_weight, layer.bn_bias, layer.running_mean, layer.running_var)]
         if (library is None or x.shape[0] < 2 or x.requires_grad or not _cpu_float32(x)
+                or not all(layer.training for layer in layers)  # e.g. fine-tuning with frozen joint modules
                 or not all(_cpu_float32(t) and t.is_contiguous() for t in read)
                 or not native.chain_fits(library, layers, head.weight)):
             return None

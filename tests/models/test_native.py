@@ -244,3 +244,25 @@ def test_a_copied_network_gets_its_own_workspace():
     twin = copy.deepcopy(network)
     assert twin._chain_workspace is not network._chain_workspace
     assert not twin._chain_workspace._scratch
+
+
+@needs_compiler
+def test_frozen_joint_modules_in_eval_mode_keep_their_statistics():
+    """Fine-tuning with frozen modules runs them in eval mode inside a training MNN: no chain kernel."""
+    x, y = _windows(300)
+    results = []
+    for use_kernels in (True, False):
+        network = build_network("mnn", 4, seed=3)
+        network.modules_net.eval()
+        for p in network.modules_net.parameters():
+            p.requires_grad_(False)
+        before = network.modules_net[0].running_mean.clone()
+        if use_kernels:
+            results.append(_mnn_step(network, x, y))
+        else:
+            with native.disabled():
+                results.append(_mnn_step(network, x, y))
+        assert torch.equal(network.modules_net[0].running_mean, before)
+    torch.testing.assert_close(results[0][0], results[1][0], rtol=1e-5, atol=1e-6)
+    assert results[0][1].keys() == results[1][1].keys()
+    assert not any(name.startswith("modules_net") for name in results[0][1])
