@@ -65,7 +65,6 @@ typedef struct {                                /* window t, joint j, feature i 
 int64_t chain_task(void) { return TASK; }
 int64_t chain_ld(void) { return LD; }
 int64_t chain_slack(void) { return SLACK; }
-int64_t chain_vector(void) { return CV; }
 int64_t chain_max_in(void) { return MAX_IN; }
 int64_t chain_max_out(void) { return MAX_OUT; }
 

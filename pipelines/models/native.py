@@ -138,12 +138,10 @@ def _load(path: Path) -> ctypes.CDLL:
         function.argtypes, function.restype = argtypes, None
     library.lbn_chunk.argtypes, library.lbn_chunk.restype = [], _I64
     library.chunk = int(library.lbn_chunk())  # windows per dL/dW chunk: sizes the scratch below
-    for name in ("chain_task", "chain_ld", "chain_slack", "chain_vector", "chain_max_in", "chain_max_out"):
-        getattr(library, name).argtypes, getattr(library, name).restype = [], _I64
-    library.task, library.ld, library.vector = (int(f()) for f in (library.chain_task, library.chain_ld,
-                                                                   library.chain_vector))
-    library.slack = int(library.chain_slack())
-    library.max_in, library.max_out = int(library.chain_max_in()), int(library.chain_max_out())
+    for name in ("task", "ld", "slack", "max_in", "max_out"):  # chain.c's sizes: they size the buffers here
+        getter = getattr(library, f"chain_{name}")
+        getter.argtypes, getter.restype = [], _I64
+        setattr(library, name, int(getter()))
     return library
 
 
