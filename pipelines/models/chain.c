@@ -70,14 +70,29 @@ int64_t chain_max_out(void) { return MAX_OUT; }
 
 static inline vf vload(const float *p) { return *(const vf *)p; }
 static inline void vstore(float *p, vf v) { *(vf *)p = v; }
+/* Σ of a vector's lanes as a tree of halves (16 → 8 → 4 → 2 → 1): a few vector adds, not sixteen
+   scalar ones. __builtin_shufflevector needs GCC ≥ 12 or clang; elsewhere the same tree on an
+   array (same order of additions, same result), so that an older compiler still builds the library. */
+#if defined(__clang__) || (defined(__GNUC__) && __GNUC__ >= 12 && !defined(CHAIN_PORTABLE_HSUM))
 typedef float vf8 __attribute__((vector_size(8 * sizeof(float))));
 typedef float vf4 __attribute__((vector_size(4 * sizeof(float))));
-static inline float hsum(vf v)  /* a tree of halves: four vector adds, not sixteen scalar ones */
+static inline float hsum(vf v)
 {
-    vf8 h8 = __builtin_shufflevector(v, v, 0, 1, 2, 3, 4, 5, 6, 7) + __builtin_shufflevector(v, v, 8, 9, 10, 11, 12, 13, 14, 15);
+    vf8 h8 = __builtin_shufflevector(v, v, 0, 1, 2, 3, 4, 5, 6, 7)
+           + __builtin_shufflevector(v, v, 8, 9, 10, 11, 12, 13, 14, 15);
     vf4 h4 = __builtin_shufflevector(h8, h8, 0, 1, 2, 3) + __builtin_shufflevector(h8, h8, 4, 5, 6, 7);
     return (h4[0] + h4[2]) + (h4[1] + h4[3]);
 }
+#else
+static inline float hsum(vf v)
+{
+    float a[CV];
+    memcpy(a, &v, sizeof a);
+    for (int w = CV / 2; w >= 2; w /= 2)
+        for (int l = 0; l < w; l++) a[l] += a[l + w];
+    return a[0] + a[1];
+}
+#endif
 static inline vf keep_positive(vf v, vf g) { return (vf)((vi)g & (v > (vf){0})); } /* g where v > 0, else 0 */
 static inline vf lane_mask(int64_t valid)
 {
