@@ -7,7 +7,9 @@ number of torch calls rather than by arithmetic. Two kernel sets, one library:
   logits, in one call per direction (`chain_forward`, `chain_backward`): one pass over the batch per
   layer and direction, in tasks of windows whose buffers stay in L1. Its buffers live in a
   `ChainWorkspace` kept by the network, because fresh multi-megabyte buffers cost a page fault per
-  4 KiB every step. Chains wider than its limits (`chain_fits`) go layer by layer.
+  4 KiB every step; so does its `ChainPlan` (the layers, their tensors and the kernel's descriptors),
+  rebuilt only when the network's `chain_signature` changes, because building it from nn.Module
+  attributes took ~1 ms a step. Chains wider than its limits (`chain_fits`) go layer by layer.
 - batchnorm.c does one layer at a time around torch.bmm (z = W h, dL/dh): the BatchNorm forward
   in one call and the BatchNorm backward plus dL/dW in another. The FC network and chains the
   chain kernel does not take train this way.
@@ -245,65 +247,116 @@ def chain_fits(library: ctypes.CDLL, layers: Sequence[Any], head_weight: torch.T
     return same_norm and head_in == rows and head_in <= library.max_in and head_out <= library.max_out
 
 
-def _tasks(library: ctypes.CDLL, batch: int) -> int:
-    return -(-batch // library.task)
+def chain_signature(modules: Sequence[torch.nn.Module]) -> tuple[Any, ...]:
+    """Return what a `ChainPlan` of these modules (the layers, then the head) depends on: the modules,
+    their BatchNorm settings, and every parameter's and buffer's address, shape, strides, dtype and
+    device. Equal signatures: the plan built for one still describes the other.
+
+    Reads the modules' parameter dicts directly: an nn.Module attribute lookup costs microseconds,
+    and the plan exists to keep ~250 of them per step off the training loop.
+    """
+    key: list[Any] = []
+    for module in modules:
+        state = module.__dict__
+        key += (id(module), state.get("eps"), state.get("momentum"), state.get("relu"))
+        for tensor in (*module._parameters.values(), *module._buffers.values()):
+            key += (tensor.data_ptr(), tensor.shape, tensor.stride(), tensor.dtype, tensor.is_cpu)
+    return tuple(key)
 
 
-def _chain_layers(layers: Sequence[Any], saved: Sequence[torch.Tensor], scratch: torch.Tensor,
-                  grads: Sequence[Sequence[torch.Tensor]] | None = None) -> ctypes.Array[ChainLayer]:
-    """Describe the layers (parameters, running statistics, saved z/mean/rstd, gradients) for chain.c;
-    `scratch` has room for every layer's transposed weights."""
-    described = (ChainLayer * len(layers))()
-    at = scratch.data_ptr()
-    state = [saved[1 + 3 * i: 4 + 3 * i] for i in range(len(layers))]
-    for slot, layer, (z, mean, rstd), grad in zip(described, layers, state, grads or [None] * len(layers),
-                                                  strict=True):
-        joints, n_out, n_in = layer.weight.shape
-        slot.joints, slot.n_in, slot.n_out, slot.relu = joints, n_in, n_out, int(layer.relu)
-        slot.weight, slot.gamma, slot.beta = (t.data_ptr() for t in (layer.weight, layer.bn_weight, layer.bn_bias))
-        slot.bias, slot.running_mean = layer.bias.data_ptr(), layer.running_mean.data_ptr()
-        slot.running_var, slot.z, slot.mean, slot.rstd = (t.data_ptr() for t in (layer.running_var, z, mean, rstd))
-        slot.weight_t, at = at, at + 4 * layer.weight.numel()
-        if grad is not None:
-            slot.grad_weight, slot.grad_gamma, slot.grad_beta = (t.data_ptr() for t in grad)
-    return described
+def _plain_cpu_float32(tensor: torch.Tensor) -> bool:
+    return tensor.dtype == torch.float32 and tensor.is_cpu and tensor.is_contiguous()
 
 
-def _chain_head(layers: Sequence[Any], head_weight: torch.Tensor, scratch: torch.Tensor, bias: int = 0,
-                grads: Sequence[torch.Tensor] = ()) -> ChainHead:
-    head_out, head_in = head_weight.shape[-2:]
-    weight_t = scratch.data_ptr() + 4 * sum(layer.weight.numel() for layer in layers)
-    return ChainHead(head_in, head_out, head_weight.data_ptr(), bias, weight_t, *(g.data_ptr() for g in grads))
+class ChainPlan:
+    """One network's chain as the kernels see it, fixed while its `chain_signature` is: the layers
+    and head, the parameters in the order their gradients come back, the sizes of every buffer,
+    and the layout of the gradients in one flat tensor. The per-step path reads only this."""
 
+    def __init__(self, library: ctypes.CDLL, layers: Sequence[Any], head: Any) -> None:
+        self.layers, self.head = list(layers), head
+        self.params: tuple[torch.Tensor, ...] = (head.weight, head.bias, *[
+            p for layer in layers for p in (layer.weight, layer.bn_weight, layer.bn_bias)])
+        self.counters = [layer.num_batches_tracked for layer in layers]
+        self.eps, self.momentum = float(layers[0].eps), float(layers[0].momentum)
+        self.channels = [layer.weight.shape[0] * layer.weight.shape[1] for layer in layers]
+        self.first = layers[0].weight.shape[0] * layers[0].weight.shape[2]  # rows of the transposed windows
+        self.head_out, self.head_in = head.weight.shape[-2:]
+        self.widest = max(self.channels)
+        self.largest = max([layer.weight.numel() for layer in layers] + [self.head_out * (self.head_in + 1)])
+        self.weight_t = torch.empty(sum(layer.weight.numel() for layer in layers) + head.weight.numel())
+        sizes = [p.numel() for p in self.params]
+        self.grad_offsets = [4 * sum(sizes[:i]) for i in range(len(sizes))]  # in bytes
+        self.grad_sizes, self.grad_shapes = sizes, [p.shape for p in self.params]
 
-def _weight_count(layers: Sequence[Any], head_weight: torch.Tensor) -> int:
-    return sum(layer.weight.numel() for layer in layers) + head_weight.numel()
+    @staticmethod
+    def build(library: ctypes.CDLL, layers: Sequence[Any], head: Any) -> ChainPlan | None:
+        """Return the plan, or None where the kernel does not take the chain (see `chain_fits`) or a
+        tensor it reads is not a contiguous CPU float32 one."""
+        tensors = [head.weight, head.bias] + [t for layer in layers for t in (
+            layer.weight, layer.bias, layer.bn_weight, layer.bn_bias, layer.running_mean, layer.running_var)]
+        if not all(map(_plain_cpu_float32, tensors)) or not chain_fits(library, layers, head.weight):
+            return None
+        return ChainPlan(library, layers, head)
 
+    def describe(self, state: Sequence[torch.Tensor]) -> tuple[ctypes.Array[ChainLayer], ChainHead]:
+        """Return chain.c's descriptors of the layers and the head, reading `state` (see `_new_state`)
+        for the saved activations; the gradient pointers are set by `chain_backward`."""
+        described = (ChainLayer * len(self.layers))()
+        at = self.weight_t.data_ptr()
+        for i, (slot, layer) in enumerate(zip(described, self.layers, strict=True)):
+            joints, n_out, n_in = layer.weight.shape
+            z, mean, rstd = state[1 + 3 * i: 4 + 3 * i]
+            slot.joints, slot.n_in, slot.n_out, slot.relu = joints, n_in, n_out, int(layer.relu)
+            slot.weight, slot.gamma, slot.beta = (t.data_ptr() for t in (layer.weight, layer.bn_weight, layer.bn_bias))
+            slot.bias, slot.running_mean = layer.bias.data_ptr(), layer.running_mean.data_ptr()
+            slot.running_var = layer.running_var.data_ptr()
+            slot.z, slot.mean, slot.rstd = z.data_ptr(), mean.data_ptr(), rstd.data_ptr()
+            slot.weight_t, at = at, at + 4 * layer.weight.numel()
+        head = ChainHead(self.head_in, self.head_out, self.head.weight.data_ptr(), self.head.bias.data_ptr(), at)
+        return described, head
 
-def _chain_input(x: torch.Tensor) -> ChainInput:
-    return ChainInput(x.data_ptr(), *x.stride())
-
-
-def _channels(layer: Any) -> int:
-    return layer.weight.shape[0] * layer.weight.shape[1]
+    def new_state(self, library: ctypes.CDLL, tasks: int) -> list[torch.Tensor]:
+        """Return fresh buffers for what one forward saves: the windows transposed into task blocks
+        (with room past the last row, chain.c's SLACK, for whole blocks of rows), then each layer's
+        z [tasks, channels, LD], batch mean and 1/σ."""
+        saved = [torch.empty(tasks * self.first * library.ld + library.slack * library.ld)]
+        saved[0][tasks * self.first * library.ld:].zero_()
+        for channels in self.channels:
+            saved += [torch.empty(tasks, channels, library.ld), torch.empty(channels), torch.empty(channels)]
+        return saved
 
 
 class _Lease:
-    """Held by one forward's autograd context while its saved activations live in a workspace."""
+    """Held by one forward's `ChainStep` while its saved activations live in a workspace."""
+
+
+class ChainStep:
+    """What one forward hands its backward: the descriptors, the saved activations, the lease."""
+
+    def __init__(self, plan: ChainPlan, described: ctypes.Array[ChainLayer], head: ChainHead,
+                 state: list[torch.Tensor], lease: _Lease | None, batch: int) -> None:
+        self.plan, self.described, self.head, self.state, self.batch = plan, described, head, state, batch
+        self.lease, self.from_workspace = lease, lease is not None
 
 
 class ChainWorkspace:
-    """Buffers of `chain_forward` / `chain_backward`, kept from one training step to the next.
+    """A network's `ChainPlan` and the buffers of `chain_forward` / `chain_backward`, kept from one
+    training step to the next.
 
     Fresh multi-megabyte buffers cost a page fault per 4 KiB on first touch, which took most of a
-    step's time at batch 4096. The saved activations are lent to one forward at a time: while its
-    lease lives (until its backward has run, or its graph is dropped), another forward gets fresh
-    buffers, so saved activations are never overwritten. Not copied with the network.
+    step's time at batch 4096; rebuilding the plan and the descriptors took ~1 ms a step. The saved
+    activations are lent to one forward at a time: while its lease lives (until its backward has
+    run, or its graph is dropped), another forward gets fresh buffers and descriptors, so saved
+    activations are never overwritten. Not copied with the network.
     """
 
     def __init__(self) -> None:
-        self._state_key: tuple[int, ...] | None = None
+        self._signature: tuple[Any, ...] | None = None
+        self._plan: ChainPlan | None = None
+        self._tasks = 0
         self._state: list[torch.Tensor] = []
+        self._described: tuple[ctypes.Array[ChainLayer], ChainHead] | None = None
         self._lent: Callable[[], _Lease | None] = lambda: None
         self._scratch: dict[str, torch.Tensor] = {}
 
@@ -316,80 +369,74 @@ class ChainWorkspace:
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__init__()  # type: ignore[misc]
 
-    def lend_state(self, library: ctypes.CDLL, layers: Sequence[Any],
-                   batch: int) -> tuple[list[torch.Tensor], _Lease | None]:
-        """Return the buffers one forward saves for its backward (see `chain_forward`) and the lease
-        that keeps them (None: fresh buffers)."""
-        key = (_tasks(library, batch), *map(_channels, layers))
+    def plan(self, library: ctypes.CDLL, modules: Sequence[torch.nn.Module]) -> ChainPlan | None:
+        """Return the plan of these modules (the layers, then the head), rebuilt only when their
+        `chain_signature` changed; None where the kernel does not take them."""
+        if _switches["layer_by_layer"]:
+            return None
+        signature = chain_signature(modules)
+        if signature != self._signature:
+            self._plan = ChainPlan.build(library, modules[:-1], modules[-1])
+            self._signature, self._tasks, self._state, self._described = signature, 0, [], None
+        return self._plan
+
+    def lend(self, library: ctypes.CDLL, plan: ChainPlan, batch: int) -> ChainStep:
+        """Return a step over the workspace's saved-activation buffers and their descriptors, or
+        over fresh ones while another forward still holds them."""
+        tasks = -(-batch // library.task)
         if self._lent() is not None:
-            return _new_state(library, layers, batch), None
-        if key != self._state_key:
-            self._state, self._state_key = _new_state(library, layers, batch), key
+            state = plan.new_state(library, tasks)
+            return ChainStep(plan, *plan.describe(state), state, None, batch)
+        if tasks != self._tasks or self._described is None:
+            self._state, self._tasks = plan.new_state(library, tasks), tasks
+            self._described = plan.describe(self._state)
         lease = _Lease()
         self._lent = weakref.ref(lease)
-        return self._state, lease
+        return ChainStep(plan, *self._described, self._state, lease, batch)
 
     def scratch(self, name: str, size: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
-        """Return a reusable buffer of `size` elements (contents undefined)."""
+        """Return a reusable buffer of `size` elements (contents undefined; only for one call)."""
         buffer = self._scratch.get(name)
         if buffer is None or buffer.numel() < size or buffer.dtype != dtype:
             buffer = self._scratch[name] = torch.empty(size, dtype=dtype)
         return buffer[:size]
 
 
-def _new_state(library: ctypes.CDLL, layers: Sequence[Any], batch: int) -> list[torch.Tensor]:
-    tasks = _tasks(library, batch)
-    first = layers[0].weight.shape[0] * layers[0].weight.shape[2]
-    # the transposed windows, with room past the last row (chain.c's SLACK) for whole blocks of rows
-    saved = [torch.empty(tasks * first * library.ld + library.slack * library.ld)]
-    saved[0][tasks * first * library.ld:].zero_()
-    for layer in layers:
-        saved += [torch.empty(tasks, _channels(layer), library.ld), torch.empty(_channels(layer)),
-                  torch.empty(_channels(layer))]
-    return saved
-
-
-def chain_forward(library: ctypes.CDLL, x: torch.Tensor, layers: Sequence[Any], head_weight: torch.Tensor,
-                  head_bias: torch.Tensor, workspace: ChainWorkspace,
-                  ) -> tuple[torch.Tensor, list[torch.Tensor], _Lease | None]:
-    """Training-mode forward of the whole chain on windows x [B, J, in]; return logits [B, out], what
-    `chain_backward` needs (the windows transposed into task blocks, then each layer's z, batch mean
-    and 1/σ), and the workspace lease that keeps those (hold it until the backward has run).
-    Running statistics are updated in place.
-
-    float32 CPU tensors, parameters contiguous; `chain_fits` has accepted the chain (the caller checks).
+def chain_forward(library: ctypes.CDLL, workspace: ChainWorkspace, plan: ChainPlan,
+                  x: torch.Tensor) -> tuple[torch.Tensor, ChainStep]:
+    """Training-mode forward of the whole chain on windows x [B, J, in] (CPU float32, any strides);
+    return logits [B, out] and the step `chain_backward` needs (hold it until the backward has run).
+    Running statistics and the layers' num_batches_tracked are updated in place.
     """
-    batch, tasks = x.shape[0], _tasks(library, x.shape[0])
-    saved, lease = workspace.lend_state(library, layers, batch)
-    scratch = workspace.scratch("weight_t", _weight_count(layers, head_weight))
-    head = _chain_head(layers, head_weight, scratch, head_bias.data_ptr())
-    logits = torch.empty(batch, head_weight.shape[-2])
-    moments = workspace.scratch("moments", tasks * max(map(_channels, layers)) * 3, torch.float64)
-    library.chain_forward(len(layers), _chain_layers(layers, saved, scratch), ctypes.byref(head),
-                          ctypes.byref(_chain_input(x)), saved[0].data_ptr(), batch, layers[0].eps,
-                          layers[0].momentum, logits.data_ptr(), moments.data_ptr(), torch.get_num_threads())
-    return logits, saved, lease
+    batch = x.shape[0]
+    step = workspace.lend(library, plan, batch)
+    logits = torch.empty(batch, plan.head_out)
+    moments = workspace.scratch("moments", -(-batch // library.task) * plan.widest * 3, torch.float64)
+    windows = ChainInput(x.data_ptr(), *x.stride())
+    library.chain_forward(len(plan.layers), step.described, ctypes.byref(step.head), ctypes.byref(windows),
+                          step.state[0].data_ptr(), batch, plan.eps, plan.momentum, logits.data_ptr(),
+                          moments.data_ptr(), torch.get_num_threads())
+    torch._foreach_add_(plan.counters, 1)
+    return logits, step
 
 
-def chain_backward(library: ctypes.CDLL, layers: Sequence[Any], saved: Sequence[torch.Tensor],
-                   head_weight: torch.Tensor, grad_logits: torch.Tensor,
-                   workspace: ChainWorkspace) -> tuple[list[torch.Tensor], list[list[torch.Tensor]]]:
-    """Return the head's [dL/dW, dL/db] and, per layer, [dL/dW, dL/dγ, dL/dβ] from dL/dlogits [B, out]
-    and what `chain_forward` saved."""
-    batch, tasks = grad_logits.shape[0], _tasks(library, grad_logits.shape[0])
-    head_out, head_in = head_weight.shape[-2:]
-    grads = [[torch.empty_like(layer.weight), torch.empty_like(layer.bn_weight), torch.empty_like(layer.bn_bias)]
-             for layer in layers]
-    head_grads = [torch.empty_like(head_weight), torch.empty(head_out)]
-    scratch = workspace.scratch("weight_t", _weight_count(layers, head_weight))
-    head = _chain_head(layers, head_weight, scratch, grads=head_grads)
-    widest = max(map(_channels, layers))
-    largest = max([layer.weight.numel() for layer in layers] + [head_out * (head_in + 1)])
-    dy_a = workspace.scratch("dy_a", tasks * widest * library.ld)
-    dy_b = workspace.scratch("dy_b", tasks * widest * library.ld)
-    sums, parts = workspace.scratch("sums", tasks * widest * 2), workspace.scratch("parts", tasks * largest)
+def chain_backward(library: ctypes.CDLL, workspace: ChainWorkspace, step: ChainStep,
+                   grad_logits: torch.Tensor) -> list[torch.Tensor]:
+    """Return the gradients of `step.plan.params` (the head's W and b, then each layer's W, γ, β),
+    views of one fresh flat tensor, from dL/dlogits [B, out]."""
+    plan, batch = step.plan, step.batch
+    tasks = -(-batch // library.task)
+    flat = torch.empty(sum(plan.grad_sizes))
+    at = [flat.data_ptr() + offset for offset in plan.grad_offsets]
+    step.head.grad_weight, step.head.grad_bias = at[0], at[1]
+    for i, slot in enumerate(step.described):
+        slot.grad_weight, slot.grad_gamma, slot.grad_beta = at[2 + 3 * i: 5 + 3 * i]
+    dy_a = workspace.scratch("dy_a", tasks * plan.widest * library.ld)
+    dy_b = workspace.scratch("dy_b", tasks * plan.widest * library.ld)
+    sums = workspace.scratch("sums", tasks * plan.widest * 2)
+    parts = workspace.scratch("parts", tasks * plan.largest)
     grad_logits = grad_logits.contiguous()
-    library.chain_backward(len(layers), _chain_layers(layers, saved, scratch, grads), ctypes.byref(head),
-                           saved[0].data_ptr(), batch, grad_logits.data_ptr(), dy_a.data_ptr(),
-                           dy_b.data_ptr(), sums.data_ptr(), parts.data_ptr(), torch.get_num_threads())
-    return head_grads, grads
+    library.chain_backward(len(plan.layers), step.described, ctypes.byref(step.head), step.state[0].data_ptr(),
+                           batch, grad_logits.data_ptr(), dy_a.data_ptr(), dy_b.data_ptr(), sums.data_ptr(),
+                           parts.data_ptr(), torch.get_num_threads())
+    return [part.view(shape) for part, shape in zip(flat.split(plan.grad_sizes), plan.grad_shapes, strict=True)]

@@ -128,32 +128,30 @@ class _ChainNative(torch.autograd.Function):
     in one kernel call per direction (`native.chain_forward` / `chain_backward`, chain.c).
 
     The same function as the layers one by one; the Linear biases before BatchNorm get no gradient.
-    The kernels read the layers' parameters and running statistics through `layers`; the parameter
-    tensors are passed as well so that autograd knows what the gradients are for.
+    The kernels read the parameters and running statistics through `plan`; the parameter tensors
+    are passed as well so that autograd knows what the gradients are for, and saved so that an
+    in-place change to one between forward and backward is an error, not a wrong gradient.
     """
 
     @staticmethod
-    def forward(ctx: Any, x: torch.Tensor, layers: list[JointLinearBN], library: Any,
-                workspace: native.ChainWorkspace, head_weight: torch.Tensor, head_bias: torch.Tensor,
-                *params: torch.Tensor) -> torch.Tensor:
-        logits, saved, ctx.lease = native.chain_forward(library, x, layers, head_weight, head_bias, workspace)
-        ctx.layers, ctx.library, ctx.workspace, ctx.from_workspace = layers, library, workspace, ctx.lease is not None
-        ctx.save_for_backward(head_weight, head_bias, *params, *saved)
+    def forward(ctx: Any, x: torch.Tensor, library: Any, workspace: native.ChainWorkspace,
+                plan: native.ChainPlan, *params: torch.Tensor) -> torch.Tensor:
+        logits, ctx.step = native.chain_forward(library, workspace, plan, x)
+        ctx.library, ctx.workspace = library, workspace
+        ctx.save_for_backward(*params)
         return logits
 
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx: Any, grad_logits: torch.Tensor) -> tuple[Any, ...]:
-        if ctx.from_workspace and ctx.lease is None:
+        step = ctx.step
+        if step.from_workspace and step.lease is None:
             raise RuntimeError("backward twice through one MNN training step is not supported: its saved "
                                "activations were handed back to the workspace after the first")
-        head_weight, head_bias, *rest = ctx.saved_tensors
-        saved = rest[3 * len(ctx.layers):]
-        (d_head_w, d_head_b), grads = native.chain_backward(ctx.library, ctx.layers, saved, head_weight,
-                                                            grad_logits, ctx.workspace)
-        ctx.lease = None  # the saved activations may be reused by the next forward
-        return (None, None, None, None, d_head_w, d_head_b.view_as(head_bias),
-                *[g for layer in grads for g in layer])
+        ctx.saved_tensors  # noqa: B018 (raises if a parameter was modified in place since the forward)
+        grads = native.chain_backward(ctx.library, ctx.workspace, step, grad_logits)
+        step.lease = None  # the saved activations may be reused by the next forward
+        return (None, None, None, None, *grads)
 
 
 class BatchedLinear(nn.Module):
@@ -295,21 +293,18 @@ class MNN(nn.Module):
     def _forward_chain(self, x: torch.Tensor) -> torch.Tensor | None:
         """Training forward as one kernel call (`_ChainNative`), or None where the kernels do not apply."""
         library = native.kernels()
-        layers = [*self.modules_net, *self.concat.hidden]
-        head = self.concat.logits
-        read = [head.weight, head.bias] + [t for layer in layers for t in (
-            layer.weight, layer.bias, layer.bn_weight, layer.bn_bias, layer.running_mean, layer.running_var)]
-        if (library is None or x.shape[0] < 2 or x.requires_grad or not _cpu_float32(x)
-                or not all(layer.training for layer in layers)  # e.g. fine-tuning with frozen joint modules
-                or not all(_cpu_float32(t) and t.is_contiguous() for t in read)
-                or not native.chain_fits(library, layers, head.weight)):
+        if library is None or x.shape[0] < 2 or x.requires_grad or not _cpu_float32(x):
             return None
-        for layer in layers:
-            layer.num_batches_tracked += 1
-        params = [p for layer in layers for p in (layer.weight, layer.bn_weight, layer.bn_bias)]
-        if "_chain_workspace" not in self.__dict__:
-            self._chain_workspace = native.ChainWorkspace()
-        return _ChainNative.apply(x, layers, library, self._chain_workspace, head.weight, head.bias, *params)
+        layers = [*self.modules_net, *self.concat.hidden]
+        if not all(layer.training for layer in layers):  # e.g. fine-tuning with frozen joint modules
+            return None
+        workspace = self.__dict__.get("_chain_workspace")
+        if workspace is None:
+            workspace = self._chain_workspace = native.ChainWorkspace()
+        plan = workspace.plan(library, [*layers, self.concat.logits])
+        if plan is None:
+            return None
+        return _ChainNative.apply(x, library, workspace, plan, *plan.params)
 
     def forward_feature_major(self, h: torch.Tensor, input_affine: Affine | None = None) -> torch.Tensor:
         """Return logits [batch, 2] for windows laid out [6, 5F, batch] (the fast scoring layout)."""

@@ -266,3 +266,64 @@ def test_frozen_joint_modules_in_eval_mode_keep_their_statistics():
     torch.testing.assert_close(results[0][0], results[1][0], rtol=1e-5, atol=1e-6)
     assert results[0][1].keys() == results[1][1].keys()
     assert not any(name.startswith("modules_net") for name in results[0][1])
+
+
+def _replace_weight(network):
+    layer = network.modules_net[1]
+    layer.weight = torch.nn.Parameter(layer.weight.detach() * 0.5)
+
+
+def _swap_weight_data(network):
+    layer = network.concat.hidden[0]
+    layer.weight.data = layer.weight.detach() * 2.0
+
+
+def _change_momentum(network):
+    for layer in [*network.modules_net, *network.concat.hidden]:
+        layer.momentum = 0.3
+
+
+def _replace_running_var(network):
+    network.modules_net[2].running_var = torch.full_like(network.modules_net[2].running_var, 2.0)
+
+
+@needs_compiler
+@pytest.mark.parametrize("change", [_replace_weight, _swap_weight_data, _change_momentum, _replace_running_var])
+def test_the_cached_chain_plan_follows_changes_to_the_network(change):
+    """The kernel's descriptors are built once and reused; a step after the network changed must see
+    the change (a new parameter object, new parameter data, new BatchNorm settings, a new buffer)."""
+    x, y = _windows(300)
+    network = build_network("mnn", 4, seed=8)
+    _mnn_step(network, x, y)  # builds and caches the plan
+    change(network)
+    reference_network = copy.deepcopy(network)
+    chain = _mnn_step(network, x, y)
+    with native.disabled():
+        reference = _mnn_step(reference_network, x, y)
+    torch.testing.assert_close(chain[0], reference[0], rtol=1e-5, atol=1e-5)
+    assert chain[1].keys() == reference[1].keys()
+    for name, g in reference[1].items():
+        torch.testing.assert_close(chain[1][name], g, rtol=1e-4, atol=1e-6, msg=name)
+    for name, b in reference[2].items():
+        torch.testing.assert_close(chain[2][name], b, rtol=1e-5, atol=1e-6, msg=name)
+
+
+@needs_compiler
+def test_a_parameter_changed_between_forward_and_backward_is_an_error():
+    network = build_network("mnn", 4)
+    x, y = _windows(200)
+    loss = F.cross_entropy(network(x), y)
+    with torch.no_grad():
+        network.modules_net[0].weight.mul_(2.0)
+    with pytest.raises(RuntimeError, match="modified by an inplace operation"):
+        loss.backward()
+
+
+@needs_compiler
+def test_every_chain_step_counts_its_batch_in_num_batches_tracked():
+    network = build_network("mnn", 4)
+    x, y = _windows(200)
+    for _ in range(3):
+        _mnn_step(network, x, y)
+    layers = [*network.modules_net, *network.concat.hidden]
+    assert all(int(layer.num_batches_tracked) == 3 for layer in layers)
