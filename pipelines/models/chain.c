@@ -71,9 +71,13 @@ int64_t chain_max_out(void) { return MAX_OUT; }
 static inline vf vload(const float *p) { return *(const vf *)p; }
 static inline void vstore(float *p, vf v) { *(vf *)p = v; }
 /* Σ of a vector's lanes as a tree of halves (16 → 8 → 4 → 2 → 1): a few vector adds, not sixteen
-   scalar ones. __builtin_shufflevector needs GCC ≥ 12 or clang; elsewhere the same tree on an
-   array (same order of additions, same result), so that an older compiler still builds the library. */
-#if defined(__clang__) || (defined(__GNUC__) && __GNUC__ >= 12 && !defined(CHAIN_PORTABLE_HSUM))
+   scalar ones. __builtin_shufflevector (here, in the window transpose and in reduce16) needs GCC ≥ 12
+   or clang; elsewhere, or built with -DCHAIN_PORTABLE, the same tree on an array and scalar
+   transposes (same order of additions, same results), so that an older compiler still builds the library. */
+#if defined(__clang__) || (defined(__GNUC__) && __GNUC__ >= 12 && !defined(CHAIN_PORTABLE))
+#define CHAIN_SHUFFLE 1
+#endif
+#ifdef CHAIN_SHUFFLE
 typedef float vf8 __attribute__((vector_size(8 * sizeof(float))));
 typedef float vf4 __attribute__((vector_size(4 * sizeof(float))));
 static inline float hsum(vf v)
@@ -103,19 +107,60 @@ static inline vf lane_mask(int64_t valid)
 static inline int64_t task_len(int64_t B, int64_t task) { return B - task * TASK < TASK ? B - task * TASK : TASK; }
 static inline int64_t whole_vectors(int64_t n) { return (n + CV - 1) / CV * CV; }
 
+#ifdef CHAIN_SHUFFLE
+typedef float vfu __attribute__((vector_size(CV * sizeof(float)), aligned(4)));  /* an unaligned vector */
+/* r[0..15] (16 rows of 16 floats) transposed in registers: four stages, each swapping one bit of
+   the row index with the same bit of the column index (off-diagonal blocks of 8, 4, 2, 1). */
+static inline void transpose16(vf r[CV])
+{
+    for (int i = 0; i < 8; i++) {
+        vf a = r[i], b = r[i + 8];
+        r[i] = __builtin_shufflevector(a, b, 0, 1, 2, 3, 4, 5, 6, 7, 16, 17, 18, 19, 20, 21, 22, 23);
+        r[i + 8] = __builtin_shufflevector(a, b, 8, 9, 10, 11, 12, 13, 14, 15, 24, 25, 26, 27, 28, 29, 30, 31);
+    }
+    for (int i = 0; i < CV; i++) {
+        if (i & 4) continue;
+        vf a = r[i], b = r[i + 4];
+        r[i] = __builtin_shufflevector(a, b, 0, 1, 2, 3, 16, 17, 18, 19, 8, 9, 10, 11, 24, 25, 26, 27);
+        r[i + 4] = __builtin_shufflevector(a, b, 4, 5, 6, 7, 20, 21, 22, 23, 12, 13, 14, 15, 28, 29, 30, 31);
+    }
+    for (int i = 0; i < CV; i++) {
+        if (i & 2) continue;
+        vf a = r[i], b = r[i + 2];
+        r[i] = __builtin_shufflevector(a, b, 0, 1, 16, 17, 4, 5, 20, 21, 8, 9, 24, 25, 12, 13, 28, 29);
+        r[i + 2] = __builtin_shufflevector(a, b, 2, 3, 18, 19, 6, 7, 22, 23, 10, 11, 26, 27, 14, 15, 30, 31);
+    }
+    for (int i = 0; i < CV; i += 2) {
+        vf a = r[i], b = r[i + 1];
+        r[i] = __builtin_shufflevector(a, b, 0, 16, 2, 18, 4, 20, 6, 22, 8, 24, 10, 26, 12, 28, 14, 30);
+        r[i + 1] = __builtin_shufflevector(a, b, 1, 17, 3, 19, 5, 21, 7, 23, 9, 25, 11, 27, 13, 29, 15, 31);
+    }
+}
+#endif
+
 /* xt[j·n_in + i, t] = window (t0 + t)'s feature i of joint j (task k's block of the first layer's
-   input, kept for the backward), zero past the n windows up to len. */
+   input, kept for the backward), zero past the n windows up to len. Windows whose features are
+   contiguous go 16 windows × 16 rows at a time through an in-register transpose; the rest, and
+   compilers without __builtin_shufflevector, one float at a time (a transpose: same values). */
 static void transpose_input(float *xt, const chain_input *x, int64_t joints, int64_t n_in, int64_t t0, int64_t n,
                             int64_t len)
 {
     int64_t rows = joints * n_in;
     if (x->si == 1 && x->sj == n_in) {
-        for (int64_t c0 = 0; c0 < rows; c0 += CV) {  /* CV rows at a time: their lines stay in L1 */
-            int64_t m = rows - c0 < CV ? rows - c0 : CV;
-            for (int64_t t = 0; t < n; t++) {
-                const float *w = x->data + (t0 + t) * x->sb + c0;
-                for (int64_t c = 0; c < m; c++) xt[(c0 + c) * LD + t] = w[c];
+        int64_t tiled_t = 0, tiled_c = 0;
+#ifdef CHAIN_SHUFFLE
+        tiled_t = n / CV * CV, tiled_c = rows / CV * CV;
+        for (int64_t t = 0; t < tiled_t; t += CV)
+            for (int64_t c0 = 0; c0 < tiled_c; c0 += CV) {
+                vf r[CV];
+                for (int k = 0; k < CV; k++) r[k] = *(const vfu *)(x->data + (t0 + t + k) * x->sb + c0);
+                transpose16(r);
+                for (int k = 0; k < CV; k++) vstore(xt + (c0 + k) * LD + t, r[k]);
             }
+#endif
+        for (int64_t t = 0; t < n; t++) {
+            const float *w = x->data + (t0 + t) * x->sb;
+            for (int64_t c = t < tiled_t ? tiled_c : 0; c < rows; c++) xt[c * LD + t] = w[c];
         }
     } else {
         for (int64_t t = 0; t < n; t++)
@@ -200,23 +245,49 @@ static void products_any(int64_t O, const float *wt, int64_t n_in, const float *
     }
 }
 
+/* Lane k of the result = hsum(a[k]), with hsum's tree of additions (same bits), for 16 vectors at
+   once: each stage adds the two halves of a pair of vectors' lanes and packs them into one. */
+static inline vf reduce16(vf a[CV])
+{
+#ifdef CHAIN_SHUFFLE
+    vf u[8], v[4], w[2];
+    for (int i = 0; i < 8; i++)
+        u[i] = __builtin_shufflevector(a[i], a[i + 8], 0, 1, 2, 3, 4, 5, 6, 7, 16, 17, 18, 19, 20, 21, 22, 23)
+             + __builtin_shufflevector(a[i], a[i + 8], 8, 9, 10, 11, 12, 13, 14, 15, 24, 25, 26, 27, 28, 29, 30, 31);
+    for (int i = 0; i < 4; i++)
+        v[i] = __builtin_shufflevector(u[i], u[i + 4], 0, 1, 2, 3, 16, 17, 18, 19, 8, 9, 10, 11, 24, 25, 26, 27)
+             + __builtin_shufflevector(u[i], u[i + 4], 4, 5, 6, 7, 20, 21, 22, 23, 12, 13, 14, 15, 28, 29, 30, 31);
+    for (int i = 0; i < 2; i++)
+        w[i] = __builtin_shufflevector(v[i], v[i + 2], 0, 1, 16, 17, 4, 5, 20, 21, 8, 9, 24, 25, 12, 13, 28, 29)
+             + __builtin_shufflevector(v[i], v[i + 2], 2, 3, 18, 19, 6, 7, 22, 23, 10, 11, 26, 27, 14, 15, 30, 31);
+    return __builtin_shufflevector(w[0], w[1], 0, 16, 2, 18, 4, 20, 6, 22, 8, 24, 10, 26, 12, 28, 14, 30)
+         + __builtin_shufflevector(w[0], w[1], 1, 17, 3, 19, 5, 21, 7, 23, 9, 25, 11, 27, 13, 29, 15, 31);
+#else
+    vf s;
+    for (int k = 0; k < CV; k++) s[k] = hsum(a[k]);
+    return s;
+#endif
+}
+
 /* part[o, i] = Σ_t dz[o, t] h[i, t] over len windows (rows LD apart; zero where a window is padding).
-   Whole 3 × 4 blocks of (o, i): rows past n_out and n_in are read (the buffers have room) and
-   their sums dropped, so that no (o, i) pair runs as a lone chain of dependent FMAs. */
+   Whole 4 × 4 blocks of (o, i): rows past n_out and n_in are read (the buffers have room) and
+   their sums dropped, so that no (o, i) pair runs as a lone chain of dependent FMAs, and a block's
+   16 sums are reduced together (`reduce16`). */
 static void outer_sum(float *part, const float *dz, const float *hb, int64_t n_out, int64_t n_in, int64_t len)
 {
-    for (int64_t o = 0; o < n_out; o += 3)
+    for (int64_t o = 0; o < n_out; o += 4)
         for (int64_t i = 0; i < n_in; i += 4) {
-            vf acc[12] = {{0}};
+            vf acc[CV] = {{0}};
             for (int64_t t = 0; t < len; t += CV) {
-                vf d0 = vload(dz + o * LD + t), d1 = vload(dz + (o + 1) * LD + t), d2 = vload(dz + (o + 2) * LD + t);
-                for (int q = 0; q < 4; q++) {
-                    vf h = vload(hb + (i + q) * LD + t);
-                    acc[q] += d0 * h; acc[4 + q] += d1 * h; acc[8 + q] += d2 * h;
-                }
+                vf d[4], h[4];
+                for (int p = 0; p < 4; p++) d[p] = vload(dz + (o + p) * LD + t);
+                for (int q = 0; q < 4; q++) h[q] = vload(hb + (i + q) * LD + t);
+                for (int p = 0; p < 4; p++)
+                    for (int q = 0; q < 4; q++) acc[4 * p + q] += d[p] * h[q];
             }
-            for (int p = 0; p < 3 && o + p < n_out; p++)
-                for (int q = 0; q < 4 && i + q < n_in; q++) part[(o + p) * n_in + i + q] = hsum(acc[4 * p + q]);
+            vf s = reduce16(acc);
+            for (int p = 0; p < 4 && o + p < n_out; p++)
+                for (int q = 0; q < 4 && i + q < n_in; q++) part[(o + p) * n_in + i + q] = s[4 * p + q];
         }
 }
 
@@ -317,37 +388,70 @@ static void layer_dz(const chain_layer *L, int64_t j, float *dy, int64_t k, int6
     }
 }
 
+/* Layer p's rows i0 … i0 + m − 1 (m ≤ 4) of joint j in task k, as back_products reads and writes them. */
+typedef struct {
+    const float *w[4], *z[4], *h[4];  /* Wᵀ rows (n_out weights each), p's z rows, this layer's input rows */
+    float *dy[4];                     /* dL/dy rows of p */
+    vf mean[4], rstd[4], sb[4], sg[4];
+    int m, relu;
+} back_rows;
+
+/* VB vectors of windows from v: dL/dy = Wᵀ dz on the rows, stored, and the rows' BatchNorm sums. */
+static inline __attribute__((always_inline)) void back_step(const int O, const int VB, back_rows *r,
+                                                            const float *dz, int64_t v)
+{
+    vf g[4][2];
+    for (int q = 0; q < 4; q++) g[q][0] = g[q][1] = (vf){0};
+    #pragma GCC unroll 16
+    for (int o = 0; o < O; o++) {
+        vf d0 = vload(dz + o * LD + v), d1 = VB > 1 ? vload(dz + o * LD + v + CV) : (vf){0};
+        for (int q = 0; q < 4; q++) {
+            float w = r->w[q][o];
+            g[q][0] += d0 * w;
+            if (VB > 1) g[q][1] += d1 * w;
+        }
+    }
+    for (int b = 0; b < VB; b++)
+        for (int q = 0; q < 4; q++) {
+            if (q >= r->m) break;
+            int64_t at = v + b * CV;
+            vstore(r->dy[q] + at, g[q][b]);
+            vf e = r->relu ? keep_positive(vload(r->h[q] + at), g[q][b]) : g[q][b];
+            r->sb[q] += e;
+            r->sg[q] += e * ((vload(r->z[q] + at) - r->mean[q]) * r->rstd[q]);
+        }
+}
+
 /* dL/dy of layer p (channels j·n_in + i of dy_prev, laid out as p's z) = Wᵀ dz, and this task's sums
-   for p's BatchNorm backward: Σ d and Σ d·x̂ per channel, d = dL/dy where p's ReLU passed (hb > 0). */
+   for p's BatchNorm backward: Σ d and Σ d·x̂ per channel, d = dL/dy where p's ReLU passed (hb > 0).
+   Four rows at a time over two vectors of windows: eight sums in registers per weight broadcast. */
 static inline __attribute__((always_inline)) void back_products(const int O, const float *wt, int64_t n_in,
         const float *dz, const float *hb, const chain_layer *p, int64_t j, int64_t k, int64_t len,
         float *dy_prev, float *sums)
 {
-    vf sb[MAX_IN], sg[MAX_IN];
     const float *zb = block(p, p->z, k);
     float *gb = block(p, dy_prev, k);
-    for (int64_t i = 0; i < n_in; i++) sb[i] = sg[i] = (vf){0};
-    for (int64_t v = 0; v < len; v += CV) {
-        vf d[MAX_OUT];
-        #pragma GCC unroll 16
-        for (int o = 0; o < O; o++) d[o] = vload(dz + o * LD + v);
-        for (int64_t i0 = 0; i0 < n_in; i0 += 4) {  /* four independent sums: no chain of dependent FMAs */
-            vf g[4] = {{0}};
-            #pragma GCC unroll 16
-            for (int o = 0; o < O; o++)
-                for (int q = 0; q < 4; q++) g[q] += d[o] * wt[(i0 + q < n_in ? i0 + q : i0) * O + o];
-            for (int q = 0; q < 4 && i0 + q < n_in; q++) {
-                int64_t i = i0 + q, r = j * n_in + i;
-                vstore(gb + r * LD + v, g[q]);
-                vf e = p->relu ? keep_positive(vload(hb + i * LD + v), g[q]) : g[q];
-                sb[i] += e;
-                sg[i] += e * ((vload(zb + r * LD + v) - p->mean[r]) * p->rstd[r]);
-            }
+    for (int64_t i0 = 0; i0 < n_in; i0 += 4) {
+        back_rows r;
+        r.m = n_in - i0 < 4 ? (int)(n_in - i0) : 4;
+        r.relu = (int)p->relu;
+        for (int q = 0; q < 4; q++) {
+            int64_t i = i0 + (q < r.m ? q : 0), row = j * n_in + i;  /* rows past n_in repeat the first */
+            r.w[q] = wt + i * O;
+            r.z[q] = zb + row * LD;
+            r.h[q] = hb + i * LD;
+            r.dy[q] = gb + row * LD;
+            r.mean[q] = (vf){0} + p->mean[row];
+            r.rstd[q] = (vf){0} + p->rstd[row];
+            r.sb[q] = r.sg[q] = (vf){0};
         }
-    }
-    for (int64_t i = 0; i < n_in; i++) {
-        sums[2 * (j * n_in + i)] = hsum(sb[i]);
-        sums[2 * (j * n_in + i) + 1] = hsum(sg[i]);
+        int64_t v = 0;
+        for (; v + 2 * CV <= len; v += 2 * CV) back_step(O, 2, &r, dz, v);
+        if (v < len) back_step(O, 1, &r, dz, v);
+        for (int q = 0; q < r.m; q++) {
+            sums[2 * (j * n_in + i0 + q)] = hsum(r.sb[q]);
+            sums[2 * (j * n_in + i0 + q) + 1] = hsum(r.sg[q]);
+        }
     }
 }
 
