@@ -40,6 +40,7 @@
 #define SLACK 4       /* rows of room past a buffer's last row (outer_sum reads whole blocks of rows) */
 typedef float vf __attribute__((vector_size(CV * sizeof(float))));
 typedef int32_t vi __attribute__((vector_size(CV * sizeof(float))));
+typedef float vfu __attribute__((vector_size(CV * sizeof(float)), aligned(4)));  /* an unaligned vector */
 
 typedef struct {
     int64_t joints, n_in, n_out, relu;
@@ -108,7 +109,6 @@ static inline int64_t task_len(int64_t B, int64_t task) { return B - task * TASK
 static inline int64_t whole_vectors(int64_t n) { return (n + CV - 1) / CV * CV; }
 
 #ifdef CHAIN_SHUFFLE
-typedef float vfu __attribute__((vector_size(CV * sizeof(float)), aligned(4)));  /* an unaligned vector */
 /* r[0..15] (16 rows of 16 floats) transposed in registers: four stages, each swapping one bit of
    the row index with the same bit of the column index (off-diagonal blocks of 8, 4, 2, 1). */
 static inline void transpose16(vf r[CV])
@@ -467,14 +467,22 @@ static void back_products_any(int64_t O, const float *wt, int64_t n_in, const fl
     }
 }
 
-/* grad[e] = Σ_k parts[k·per + e] in task order, for e < count. */
+/* grad[e] = Σ_k parts[k·per + e] in task order, for e < count (sixteen e at a time). */
 static void merge_parts(float *grad, const float *parts, int64_t ntasks, int64_t per, int64_t count)
 {
     #pragma omp for schedule(static)
-    for (int64_t e = 0; e < count; e++) {
-        float s = 0.f;
-        for (int64_t k = 0; k < ntasks; k++) s += parts[k * per + e];
-        grad[e] = s;
+    for (int64_t e0 = 0; e0 < count; e0 += CV) {
+        if (e0 + CV <= count) {
+            vf s = {0};
+            for (int64_t k = 0; k < ntasks; k++) s += *(const vfu *)(parts + k * per + e0);
+            *(vfu *)(grad + e0) = s;
+            continue;
+        }
+        for (int64_t e = e0; e < count; e++) {
+            float s = 0.f;
+            for (int64_t k = 0; k < ntasks; k++) s += parts[k * per + e];
+            grad[e] = s;
+        }
     }
 }
 
