@@ -2,8 +2,9 @@
 
 All train on the same in-memory Ver4 windows in this process (random batches by index_select, forward,
 cross-entropy, backward, fused Adam step) and are reported in samples/s with their ratios, for several
-batch sizes and torch thread counts: the batched MNN as it trains (the whole network in one C kernel
-call per direction, chain.c), the same network one layer call at a time (BatchNorm and dL/dW in the
+batch sizes and torch thread counts: the two chain kernel calls alone on one fixed batch (the
+ceiling: no gather, autograd, loss or Adam), the batched MNN as it trains (the whole network in one
+C kernel call per direction, chain.c), the same network one layer call at a time (BatchNorm and dL/dW in the
 C kernels of batchnorm.c, the products in torch.bmm), on its torch BatchNorm path, and the naive one;
 then the batched MNN through the Lightning loop of pipelines.train (its per-step overhead), at the
 `fast` preset's batch (512, what every committed model trains with) and at 4096. At 512 a step is
@@ -77,6 +78,29 @@ def train_rate(network: torch.nn.Module, data: WindowSet, batch: int, epochs: in
     return best
 
 
+def kernel_rate(batch: int, rounds: int = 3, steps: int = 10) -> float:
+    """Return the best round's samples/s of the two chain kernel calls alone, as a training step makes
+    them (`native.chain_forward` and `chain_backward` with their Python side) on one fixed batch: no
+    batch gather, autograd, loss or Adam. The ceiling of the "batched" column; 0 without the kernels."""
+    library = native.kernels()
+    network = build_network("mnn", 4)
+    workspace = native.ChainWorkspace()
+    plan = None if library is None else workspace.plan(
+        library, [*network.modules_net, *network.concat.hidden, network.concat.logits])
+    if library is None or plan is None:
+        return 0.0
+    x, grad = torch.rand(batch, 6, 20) * 2 - 1, torch.randn(batch, 2) / batch
+    best = 0.0
+    for _ in range(rounds + 1):  # the first round warms the workspace up
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            _, step = native.chain_forward(library, workspace, plan, x)
+            native.chain_backward(library, workspace, step, grad)
+            del step  # hands the workspace's buffers back for the next forward
+        best = max(best, steps * batch / (time.perf_counter() - t0))
+    return best
+
+
 def lightning_rate(data: WindowSet, batch: int, threads: int, epochs: int = 3) -> float:
     """Return samples/s of the batched MNN trained through ClassifierModule and a quiet Trainer."""
     config = resolve_config(batch_size=batch, max_epochs=epochs, num_threads=threads)
@@ -102,19 +126,21 @@ def main() -> None:
     print(f"MNN training, Ver4 (5 855 parameters), {args.windows} windows, float32, {kernels}, "
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
     print(f"machine reference: 256 x 256 float32 matmul at {dense_gmacs():.1f} GMAC/s on 1 thread")
-    print(f"{'threads':>7} {'batch':>6} {'batched /s':>12} {'per layer /s':>12} {'torch BN /s':>12} "
-          f"{'naive /s':>10} {'vs layer':>8} {'vs naive':>8} {'vs TF 47k':>9} {'vs budget':>9}")
+    print(f"{'threads':>7} {'batch':>6} {'kernels /s':>12} {'batched /s':>12} {'per layer /s':>12} "
+          f"{'torch BN /s':>12} {'naive /s':>10} {'vs layer':>8} {'vs naive':>8} {'vs TF 47k':>9} {'vs budget':>9}")
     for threads in args.threads:
         torch.set_num_threads(threads)
         for batch in args.batch:
+            kernel = kernel_rate(batch)
             fast = train_rate(build_network("mnn", 4), data, batch)
             with native.layer_by_layer():
                 layer = train_rate(build_network("mnn", 4), data, batch)
             with native.disabled():
                 torch_bn = train_rate(build_network("mnn", 4), data, batch)
             naive = train_rate(NaiveMNN(4), data, batch)
-            print(f"{threads:>7} {batch:>6} {fast:>12,.0f} {layer:>12,.0f} {torch_bn:>12,.0f} {naive:>10,.0f} "
-                  f"{fast / layer:>7.2f}x {fast / naive:>7.1f}x {fast / PAPER_TF:>8.1f}x {fast / BUDGET:>8.2f}x")
+            print(f"{threads:>7} {batch:>6} {kernel:>12,.0f} {fast:>12,.0f} {layer:>12,.0f} {torch_bn:>12,.0f} "
+                  f"{naive:>10,.0f} {fast / layer:>7.2f}x {fast / naive:>7.1f}x {fast / PAPER_TF:>8.1f}x "
+                  f"{fast / BUDGET:>8.2f}x")
     preset = resolve_config().batch_size
     for threads in args.threads:
         for batch in sorted({preset, 4096}):

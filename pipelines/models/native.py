@@ -119,21 +119,24 @@ def library_path(compiler: str) -> Path:
     return kernel_cache_root() / "native" / f"training-kernels-{digest.hexdigest()[:20]}.so"
 
 
-def build(target: Path, compiler: str) -> Path:
-    """Compile SOURCES into `target` (atomically: temporary name, then rename); return `target`."""
+def build(target: Path, compiler: str, sources: Sequence[Path] | None = None) -> Path:
+    """Compile `sources` (default SOURCES; another revision's in benchmarks/bench_chain_ab.py) into
+    `target` (atomically: temporary name, then rename); return `target`."""
+    sources = SOURCES if sources is None else sources
     target.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=target.parent) as scratch:
         partial = Path(scratch) / target.name
-        result = subprocess.run([compiler, *FLAGS, *map(str, SOURCES), "-o", str(partial), "-lm"],
+        result = subprocess.run([compiler, *FLAGS, *map(str, sources), "-o", str(partial), "-lm"],
                                 capture_output=True, text=True, timeout=120)
         if result.returncode != 0:
-            names = " and ".join(source.name for source in SOURCES)
+            names = " and ".join(source.name for source in sources)
             raise NativeBuildError(f"{compiler} failed on {names}: {result.stderr.strip()[-2000:]}")
         os.replace(partial, target)
     return target
 
 
-def _load(path: Path) -> ctypes.CDLL:
+def load(path: Path) -> ctypes.CDLL:
+    """Load a library `build` made and declare its functions."""
     library = ctypes.CDLL(str(path))
     for name, argtypes in _SIGNATURES.items():
         function = getattr(library, name)
@@ -184,7 +187,7 @@ def _library() -> ctypes.CDLL | None:
     try:
         compiler = _compiler()
         path = library_path(compiler)
-        return _load(path if path.exists() else build(path, compiler))
+        return load(path if path.exists() else build(path, compiler))
     except (NativeBuildError, OSError, subprocess.SubprocessError) as exc:
         log.warning("fused BatchNorm kernels unavailable, using the torch path: %s", exc)
         return None
@@ -287,7 +290,9 @@ class ChainPlan:
         self.weight_t = torch.empty(sum(layer.weight.numel() for layer in layers) + head.weight.numel())
         sizes = [p.numel() for p in self.params]
         self.grad_offsets = [4 * sum(sizes[:i]) for i in range(len(sizes))]  # in bytes
-        self.grad_sizes, self.grad_shapes = sizes, [p.shape for p in self.params]
+        self.grad_sizes = sizes
+        # the shapes to view the flat gradient's parts as (None: 1-D already; a view costs ~7 µs here)
+        self.grad_shapes = [p.shape if p.dim() != 1 else None for p in self.params]
 
     @staticmethod
     def build(library: ctypes.CDLL, layers: Sequence[Any], head: Any) -> ChainPlan | None:
@@ -439,4 +444,5 @@ def chain_backward(library: ctypes.CDLL, workspace: ChainWorkspace, step: ChainS
     library.chain_backward(len(plan.layers), step.described, ctypes.byref(step.head), step.state[0].data_ptr(),
                            batch, grad_logits.data_ptr(), dy_a.data_ptr(), dy_b.data_ptr(), sums.data_ptr(),
                            parts.data_ptr(), torch.get_num_threads())
-    return [part.view(shape) for part, shape in zip(flat.split(plan.grad_sizes), plan.grad_shapes, strict=True)]
+    return [part if shape is None else part.view(shape)
+            for part, shape in zip(flat.split(plan.grad_sizes), plan.grad_shapes, strict=True)]
