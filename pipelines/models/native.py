@@ -276,7 +276,7 @@ class ChainPlan:
     and head, the parameters in the order their gradients come back, the sizes of every buffer,
     and the layout of the gradients in one flat tensor. The per-step path reads only this."""
 
-    def __init__(self, library: ctypes.CDLL, layers: Sequence[Any], head: Any) -> None:
+    def __init__(self, layers: Sequence[Any], head: Any) -> None:
         self.layers, self.head = list(layers), head
         self.params: tuple[torch.Tensor, ...] = (head.weight, head.bias, *[
             p for layer in layers for p in (layer.weight, layer.bn_weight, layer.bn_bias)])
@@ -302,7 +302,7 @@ class ChainPlan:
             layer.weight, layer.bias, layer.bn_weight, layer.bn_bias, layer.running_mean, layer.running_var)]
         if not all(map(_plain_cpu_float32, tensors)) or not chain_fits(library, layers, head.weight):
             return None
-        return ChainPlan(library, layers, head)
+        return ChainPlan(layers, head)
 
     def describe(self, state: Sequence[torch.Tensor]) -> tuple[ctypes.Array[ChainLayer], ChainHead]:
         """Return chain.c's descriptors of the layers and the head, reading `state` (see `_new_state`)
@@ -358,6 +358,7 @@ class ChainWorkspace:
 
     def __init__(self) -> None:
         self._signature: tuple[Any, ...] | None = None
+        self._library: ctypes.CDLL | None = None
         self._plan: ChainPlan | None = None
         self._tasks = 0
         self._state: list[torch.Tensor] = []
@@ -380,9 +381,9 @@ class ChainWorkspace:
         if _switches["layer_by_layer"]:
             return None
         signature = chain_signature(modules)
-        if signature != self._signature:
+        if signature != self._signature or library is not self._library:  # a rebuilt library may size buffers anew
             self._plan = ChainPlan.build(library, modules[:-1], modules[-1])
-            self._signature, self._tasks, self._state, self._described = signature, 0, [], None
+            self._signature, self._library, self._tasks, self._state, self._described = signature, library, 0, [], None
         return self._plan
 
     def lend(self, library: ctypes.CDLL, plan: ChainPlan, batch: int) -> ChainStep:

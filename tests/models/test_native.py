@@ -327,3 +327,17 @@ def test_every_chain_step_counts_its_batch_in_num_batches_tracked():
         _mnn_step(network, x, y)
     layers = [*network.modules_net, *network.concat.hidden]
     assert all(int(layer.num_batches_tracked) == 3 for layer in layers)
+
+
+@needs_compiler
+def test_a_reloaded_library_gets_a_new_chain_plan(fresh_library):
+    """The plan's buffers are sized by the library's constants: a library loaded anew never reuses them."""
+    network = build_network("mnn", 4)
+    x, y = _windows(200)
+    _mnn_step(network, x, y)
+    first = network._chain_workspace._plan
+    _mnn_step(network, x, y)
+    assert network._chain_workspace._plan is first
+    native._library.cache_clear()
+    _mnn_step(network, x, y)
+    assert network._chain_workspace._plan is not first
