@@ -21,6 +21,17 @@ from pipelines.train.config import TrainConfig
 class ClassifierModule(pl.LightningModule):
     """Trains `network` (windows [batch, 6, 5F] → logits [batch, 2]) with Adam on cross-entropy."""
 
+    #: Attributes Lightning sets around every hook call, ~50 times a training step, that are never
+    #: parameters, buffers or modules: set directly, past nn.Module.__setattr__'s checks (≈ 5 µs a
+    #: call on a 2-core VM, ≈ 0.2 ms a step).
+    _PLAIN_ATTRIBUTES = frozenset({"_current_fx_name"})
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if name in ClassifierModule._PLAIN_ATTRIBUTES:
+            object.__setattr__(self, name, value)
+        else:
+            super().__setattr__(name, value)
+
     def __init__(self, network: nn.Module, config: TrainConfig, steps_per_epoch: int) -> None:
         super().__init__()
         self.network = network
@@ -38,7 +49,7 @@ class ClassifierModule(pl.LightningModule):
         windows, labels = batch
         loss = F.cross_entropy(self.network(windows), labels)
         with torch.no_grad():  # accumulated here: Lightning's per-step logging costs ~0.5 ms a step
-            self._train_sum += torch.stack([loss.detach() * len(labels), torch.tensor(float(len(labels)))])
+            self._train_sum.add_(torch.stack([loss.detach() * len(labels), torch.tensor(float(len(labels)))]))
         return loss
 
     def on_train_epoch_end(self) -> None:
