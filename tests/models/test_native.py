@@ -226,14 +226,28 @@ def test_a_second_forward_before_the_backward_does_not_overwrite_the_first():
         torch.testing.assert_close(grad, expected, rtol=1e-5, atol=1e-7)
 
 
+def _backward_twice(network, loss):
+    loss.backward(retain_graph=True)
+    loss.backward()
+
+
+def _change_a_parameter_then_backward(network, loss):
+    with torch.no_grad():
+        network.modules_net[0].weight.mul_(2.0)
+    loss.backward()
+
+
 @needs_compiler
-def test_a_second_backward_through_one_step_is_refused_not_silently_wrong():
+@pytest.mark.parametrize(("misuse", "message"), [
+    (_backward_twice, "backward twice"), (_change_a_parameter_then_backward, "modified by an inplace operation")])
+def test_a_misused_training_step_is_refused_not_silently_wrong(misuse, message):
+    """A second backward through one step, or a parameter changed in place between its forward and
+    backward, is an error: the saved activations are gone, or the gradient would be of other weights."""
     network = build_network("mnn", 4)
     x, y = _windows(200)
     loss = F.cross_entropy(network(x), y)
-    loss.backward(retain_graph=True)
-    with pytest.raises(RuntimeError, match="backward twice"):
-        loss.backward()
+    with pytest.raises(RuntimeError, match=message):
+        misuse(network, loss)
 
 
 @needs_compiler
@@ -306,17 +320,6 @@ def test_the_cached_chain_plan_follows_changes_to_the_network(change):
         torch.testing.assert_close(chain[1][name], g, rtol=1e-4, atol=1e-6, msg=name)
     for name, b in reference[2].items():
         torch.testing.assert_close(chain[2][name], b, rtol=1e-5, atol=1e-6, msg=name)
-
-
-@needs_compiler
-def test_a_parameter_changed_between_forward_and_backward_is_an_error():
-    network = build_network("mnn", 4)
-    x, y = _windows(200)
-    loss = F.cross_entropy(network(x), y)
-    with torch.no_grad():
-        network.modules_net[0].weight.mul_(2.0)
-    with pytest.raises(RuntimeError, match="modified by an inplace operation"):
-        loss.backward()
 
 
 @needs_compiler
