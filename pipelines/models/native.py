@@ -305,7 +305,7 @@ class ChainPlan:
         return ChainPlan(layers, head)
 
     def describe(self, state: Sequence[torch.Tensor]) -> tuple[ctypes.Array[ChainLayer], ChainHead]:
-        """Return chain.c's descriptors of the layers and the head, reading `state` (see `_new_state`)
+        """Return chain.c's descriptors of the layers and the head, reading `state` (see `new_state`)
         for the saved activations; the gradient pointers are set by `chain_backward`."""
         described = (ChainLayer * len(self.layers))()
         at = self.weight_t.data_ptr()
