@@ -169,7 +169,7 @@ def disabled() -> AbstractContextManager[None]:
 
 
 def layer_by_layer() -> AbstractContextManager[None]:
-    """Within the block, `chain_fits` says no: the MNN trains one layer call at a time (benchmarks, tests)."""
+    """Within the block, `ChainWorkspace.plan` says no: the MNN trains one layer call at a time (benchmarks, tests)."""
     return _switched_on("layer_by_layer")
 
 
@@ -237,8 +237,6 @@ def lbn_backward(library: ctypes.CDLL, h: torch.Tensor, z: torch.Tensor, y: torc
 def chain_fits(library: ctypes.CDLL, layers: Sequence[Any], head_weight: torch.Tensor) -> bool:
     """Return whether `chain_forward` takes this chain: widths within the kernel's limits, each
     layer's joints reading the previous layer's rows, one BatchNorm eps and momentum."""
-    if _switches["layer_by_layer"]:
-        return False
     head_out, head_in = head_weight.shape[-2:]
     rows = None
     for layer in layers:
