@@ -41,7 +41,7 @@ def build_revision(revision: str, folder: Path) -> Path:
 def timed(library, network, batch: int, threads: int, rounds: int):
     """Return (best forward s, best backward s, logits, gradients) of the chain kernel in `library`."""
     workspace = native.ChainWorkspace()
-    plan = workspace.plan(library, [*network.modules_net, *network.concat.hidden, network.concat.logits])
+    plan = workspace.plan(library, network.chain_modules())
     x = torch.rand(batch, 6, 20, generator=torch.Generator().manual_seed(0)) * 2 - 1
     grad = torch.randn(batch, 2, generator=torch.Generator().manual_seed(1)) / batch
     forward = backward = float("inf")
@@ -50,7 +50,7 @@ def timed(library, network, batch: int, threads: int, rounds: int):
         t0 = time.perf_counter()
         logits, step = native.chain_forward(library, workspace, plan, x)
         t1 = time.perf_counter()
-        grads = native.chain_backward(library, workspace, step, grad)
+        grads = native.chain_backward(step, grad)
         t2 = time.perf_counter()
         del step
         forward, backward = min(forward, t1 - t0), min(backward, t2 - t1)

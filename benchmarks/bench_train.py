@@ -85,9 +85,8 @@ def kernel_rate(batch: int, rounds: int = 3, steps: int = 10) -> float:
     library = native.kernels()
     network = build_network("mnn", 4)
     workspace = native.ChainWorkspace()
-    plan = None if library is None else workspace.plan(
-        library, [*network.modules_net, *network.concat.hidden, network.concat.logits])
-    if library is None or plan is None:
+    plan = None if library is None else workspace.plan(library, network.chain_modules())
+    if plan is None:
         return 0.0
     x, grad = torch.rand(batch, 6, 20) * 2 - 1, torch.randn(batch, 2) / batch
     best = 0.0
@@ -95,7 +94,7 @@ def kernel_rate(batch: int, rounds: int = 3, steps: int = 10) -> float:
         t0 = time.perf_counter()
         for _ in range(steps):
             _, step = native.chain_forward(library, workspace, plan, x)
-            native.chain_backward(library, workspace, step, grad)
+            native.chain_backward(step, grad)
             del step  # hands the workspace's buffers back for the next forward
         best = max(best, steps * batch / (time.perf_counter() - t0))
     return best

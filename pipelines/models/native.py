@@ -335,11 +335,15 @@ class _Lease:
 
 
 class ChainStep:
-    """What one forward hands its backward: the descriptors, the saved activations, the lease."""
+    """What one forward hands its backward: the library, workspace and plan it ran with, the batch
+    and its number of tasks, the descriptors, the saved activations and the lease."""
 
-    def __init__(self, plan: ChainPlan, described: ctypes.Array[ChainLayer], head: ChainHead,
-                 state: list[torch.Tensor], lease: _Lease | None, batch: int) -> None:
-        self.plan, self.described, self.head, self.state, self.batch = plan, described, head, state, batch
+    def __init__(self, library: ctypes.CDLL, workspace: ChainWorkspace, plan: ChainPlan, batch: int,
+                 described: ctypes.Array[ChainLayer], head: ChainHead, state: list[torch.Tensor],
+                 lease: _Lease | None) -> None:
+        self.library, self.workspace, self.plan = library, workspace, plan
+        self.batch, self.tasks = batch, -(-batch // library.task)
+        self.described, self.head, self.state = described, head, state
         self.lease, self.from_workspace = lease, lease is not None
 
 
@@ -390,13 +394,13 @@ class ChainWorkspace:
         tasks = -(-batch // library.task)
         if self._lent() is not None:
             state = plan.new_state(library, tasks)
-            return ChainStep(plan, *plan.describe(state), state, None, batch)
+            return ChainStep(library, self, plan, batch, *plan.describe(state), state, None)
         if tasks != self._tasks or self._described is None:
             self._state, self._tasks = plan.new_state(library, tasks), tasks
             self._described = plan.describe(self._state)
         lease = _Lease()
         self._lent = weakref.ref(lease)
-        return ChainStep(plan, *self._described, self._state, lease, batch)
+        return ChainStep(library, self, plan, batch, *self._described, self._state, lease)
 
     def scratch(self, name: str, size: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
         """Return a reusable buffer of `size` elements (contents undefined; only for one call)."""
@@ -415,7 +419,7 @@ def chain_forward(library: ctypes.CDLL, workspace: ChainWorkspace, plan: ChainPl
     batch = x.shape[0]
     step = workspace.lend(library, plan, batch)
     logits = torch.empty(batch, plan.head_out)
-    moments = workspace.scratch("moments", -(-batch // library.task) * plan.widest * 3, torch.float64)
+    moments = workspace.scratch("moments", step.tasks * plan.widest * 3, torch.float64)
     windows = ChainInput(x.data_ptr(), *x.stride())
     library.chain_forward(len(plan.layers), step.described, ctypes.byref(step.head), ctypes.byref(windows),
                           step.state[0].data_ptr(), batch, plan.eps, plan.momentum, logits.data_ptr(),
@@ -424,12 +428,10 @@ def chain_forward(library: ctypes.CDLL, workspace: ChainWorkspace, plan: ChainPl
     return logits, step
 
 
-def chain_backward(library: ctypes.CDLL, workspace: ChainWorkspace, step: ChainStep,
-                   grad_logits: torch.Tensor) -> list[torch.Tensor]:
+def chain_backward(step: ChainStep, grad_logits: torch.Tensor) -> list[torch.Tensor]:
     """Return the gradients of `step.plan.params` (the head's W and b, then each layer's W, γ, β),
     views of one fresh flat tensor, from dL/dlogits [B, out]."""
-    plan, batch = step.plan, step.batch
-    tasks = -(-batch // library.task)
+    library, workspace, plan, batch, tasks = step.library, step.workspace, step.plan, step.batch, step.tasks
     flat = torch.empty(sum(plan.grad_sizes))
     at = [flat.data_ptr() + offset for offset in plan.grad_offsets]
     step.head.grad_weight, step.head.grad_bias = at[0], at[1]

@@ -137,7 +137,6 @@ class _ChainNative(torch.autograd.Function):
     def forward(ctx: Any, x: torch.Tensor, library: Any, workspace: native.ChainWorkspace,
                 plan: native.ChainPlan, *params: torch.Tensor) -> torch.Tensor:
         logits, ctx.step = native.chain_forward(library, workspace, plan, x)
-        ctx.library, ctx.workspace = library, workspace
         ctx.save_for_backward(*params)
         return logits
 
@@ -149,7 +148,7 @@ class _ChainNative(torch.autograd.Function):
             raise RuntimeError("backward twice through one MNN training step is not supported: its saved "
                                "activations were handed back to the workspace after the first")
         ctx.saved_tensors  # noqa: B018 (raises if a parameter was modified in place since the forward)
-        grads = native.chain_backward(ctx.library, ctx.workspace, step, grad_logits)
+        grads = native.chain_backward(step, grad_logits)
         step.lease = None  # the saved activations may be reused by the next forward
         return (None, None, None, None, *grads)
 
@@ -290,18 +289,23 @@ class MNN(nn.Module):
                 return logits
         return self.forward_feature_major(x.permute(1, 2, 0))  # [6, 5F, batch] view, no copy
 
+    def chain_modules(self) -> list[nn.Module]:
+        """Return the chain the training kernel runs, in order: the joint layers and the concatenate
+        network's hidden layers (`JointLinearBN`), then the logits layer (`BatchedLinear`)."""
+        return [*self.modules_net, *self.concat.hidden, self.concat.logits]
+
     def _forward_chain(self, x: torch.Tensor) -> torch.Tensor | None:
         """Training forward as one kernel call (`_ChainNative`), or None where the kernels do not apply."""
         library = native.kernels()
         if library is None or x.shape[0] < 2 or x.requires_grad or not _cpu_float32(x):
             return None
-        layers = [*self.modules_net, *self.concat.hidden]
-        if not all(layer.training for layer in layers):  # e.g. fine-tuning with frozen joint modules
+        modules = self.chain_modules()
+        if not all(layer.training for layer in modules[:-1]):  # e.g. fine-tuning with frozen joint modules
             return None
         workspace = self.__dict__.get("_chain_workspace")
         if workspace is None:
             workspace = self._chain_workspace = native.ChainWorkspace()
-        plan = workspace.plan(library, [*layers, self.concat.logits])
+        plan = workspace.plan(library, modules)
         if plan is None:
             return None
         return _ChainNative.apply(x, library, workspace, plan, *plan.params)
