@@ -10,6 +10,7 @@ with a seeded torch.Generator permutation: no Dataset, no per-sample Python.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
@@ -98,18 +99,68 @@ def build_windows(recordings: Sequence[Recording], input_version: str, scaler: M
                      torch.from_numpy(np.concatenate(labels)).long())
 
 
+def _storage_users(tensor: torch.Tensor) -> int:
+    """Return how many tensors (views included, wherever held: autograd graphs too) share `tensor`'s storage."""
+    return torch._C._storage_Use_Count(tensor.untyped_storage()._cdata) - 1  # less the temporary storage object
+
+
+@functools.cache
+def storage_users_countable() -> bool:
+    """Return whether torch reports storage users as `_GatherBuffers` needs (a private torch API:
+    checked once on a probe tensor; without it every batch is gathered into a fresh tensor)."""
+    if not hasattr(torch._C, "_storage_Use_Count"):
+        return False
+    probe = torch.empty(4)
+    alone = _storage_users(probe)
+    view = probe.view(2, 2)
+    held = _storage_users(probe)
+    del view
+    return alone == 1 and held == 2 and _storage_users(probe) == 1
+
+
+class _GatherBuffers:
+    """Output tensors of the shuffled batches' gather, each reused once nothing else shares it.
+
+    A fresh tensor of some MB costs a page fault per 4 KiB on first touch (glibc maps such
+    allocations anew): at batch 8192 on 2 threads it made the gather 3.0 instead of 1.0 ms. A
+    buffer is reused only when no other tensor shares its storage: no batch handed out from it, nor
+    any view of one, is alive anywhere (the caller, Lightning's prefetched batch, an autograd
+    graph). Otherwise the batch goes into a fresh tensor, kept for later while there are fewer
+    than `keep`.
+    """
+
+    def __init__(self, rows: int, width: int, keep: int = 3) -> None:
+        self.rows, self.width, self.keep = rows, width, keep
+        self.pool: list[torch.Tensor] = []
+        self.reuse = storage_users_countable()
+
+    def take(self) -> torch.Tensor:
+        """Return a [rows, width] float32 tensor that nothing else holds (contents undefined)."""
+        if not self.reuse:
+            return torch.empty(self.rows, self.width)
+        for buffer in self.pool:
+            if _storage_users(buffer) == 1:
+                return buffer
+        buffer = torch.empty(self.rows, self.width)
+        if len(self.pool) < self.keep:
+            self.pool.append(buffer)
+        return buffer
+
+
 class TensorBatches:
     """Iterable of (windows, labels) batches over in-memory tensors, shuffled by a seeded generator.
 
     Shuffled: each pass draws a fresh permutation and yields max(1, m // batch) full batches (the
-    remainder, different each epoch, is skipped so BatchNorm never sees a batch of 1). Unshuffled:
-    consecutive slices covering every window.
+    remainder, different each epoch, is skipped so BatchNorm never sees a batch of 1), gathered into
+    reused buffers (`_GatherBuffers`: a batch is never overwritten while anything holds it).
+    Unshuffled: consecutive slices covering every window.
     """
 
     def __init__(self, data: WindowSet, batch_size: int, shuffle: bool, seed: int = 0) -> None:
         self.data, self.batch_size, self.shuffle = data, batch_size, shuffle
         self.generator = torch.Generator().manual_seed(seed)
         self._flat = data.windows.flatten(1)
+        self._buffers = _GatherBuffers(min(batch_size, len(data)), self._flat.shape[1])
 
     def __len__(self) -> int:
         m = len(self.data)
@@ -127,7 +178,8 @@ class TensorBatches:
         order = torch.randperm(len(self.data), generator=self.generator)
         for i in range(len(self)):
             idx = order[i * self.batch_size:(i + 1) * self.batch_size]
-            yield self._flat.index_select(0, idx).view(-1, *shape), self.data.labels.index_select(0, idx)
+            windows = torch.index_select(self._flat, 0, idx, out=self._buffers.take()[:len(idx)])
+            yield windows.view(-1, *shape), self.data.labels.index_select(0, idx)
 
 
 class WindowDataModule(pl.LightningDataModule):

@@ -13,6 +13,7 @@ from pipelines.train import (
     resolve_config,
     split_by_time,
 )
+from pipelines.train.data import storage_users_countable
 
 
 def test_split_by_time_is_a_segment_break():
@@ -56,6 +57,51 @@ def test_batches_are_seeded_full_and_disjoint():
     assert not torch.equal(epoch1, epoch2)  # a new permutation each epoch
     ordered = list(TensorBatches(data, 300, shuffle=False))
     assert [len(b[1]) for b in ordered] == [300, 300, 300, 100]
+
+
+def _numbered(m: int = 1000) -> WindowSet:
+    return WindowSet(torch.arange(m * 30, dtype=torch.float32).view(m, 6, 5), torch.arange(m) % 2)
+
+
+def _expected_batches(data: WindowSet, batch: int, seed: int) -> list[torch.Tensor]:
+    order = torch.randperm(len(data), generator=torch.Generator().manual_seed(seed))
+    return [data.windows[order[i * batch:(i + 1) * batch]] for i in range(len(data) // batch)]
+
+
+def test_shuffled_batches_are_the_permutations_windows():
+    data = _numbered()
+    got = [(x.clone(), y.clone()) for x, y in TensorBatches(data, 128, shuffle=True, seed=3)]
+    expected = _expected_batches(data, 128, 3)
+    assert len(got) == len(expected) == 7
+    for (x, y), want in zip(got, expected, strict=True):
+        assert torch.equal(x, want) and torch.equal(y, want[:, 0, 0].long() // 30 % 2)
+
+
+def test_a_held_batch_is_never_overwritten():
+    data = _numbered()
+    held = list(TensorBatches(data, 100, shuffle=True, seed=1))  # every batch alive at once, no copies
+    assert len({x.data_ptr() for x, _ in held}) == 10
+    for (x, _), want in zip(held, _expected_batches(data, 100, 1), strict=True):
+        assert torch.equal(x, want)
+
+
+def test_a_batch_saved_by_autograd_is_never_overwritten():
+    data = _numbered()
+    weight = torch.zeros(6, 5, requires_grad=True)
+    batches = iter(TensorBatches(data, 100, shuffle=True, seed=2))
+    x, _ = next(batches)
+    loss = (x[:, 1:] * weight[1:]).sum()  # the graph keeps a view of the batch, nothing else does
+    del x
+    for _ in range(5):
+        next(batches)
+    loss.backward()
+    assert torch.equal(weight.grad[1:], _expected_batches(data, 100, 2)[0][:, 1:].sum(0))
+
+
+def test_gather_buffers_are_reused_once_released():
+    assert storage_users_countable()  # else every batch is a fresh tensor (slower, same values)
+    addresses = {x.data_ptr() for x, _ in TensorBatches(_numbered(), 100, shuffle=True, seed=0)}
+    assert len(addresses) <= 2  # the loop variable holds the previous batch while the next is drawn
 
 
 def test_single_class_or_empty_training_data_is_refused():
