@@ -65,7 +65,8 @@ def train_rate(network: torch.nn.Module, data: WindowSet, batch: int, epochs: in
     optimizer = torch.optim.Adam(network.parameters(), lr=1e-3, fused=True)
     best = 0.0
     for epoch in range(epochs):
-        batches = TensorBatches(data, batch, shuffle=True, seed=epoch)
+        batches = TensorBatches(data, batch, shuffle=True, seed=epoch,
+                                rows=getattr(network, "takes_window_rows", False))
         t0 = time.perf_counter()
         seen = 0
         for x, y in batches:
@@ -109,7 +110,7 @@ def lightning_rate(data: WindowSet, batch: int, threads: int, epochs: int = 3) -
         trainer = pl.Trainer(accelerator="cpu", max_epochs=epochs, logger=False, enable_checkpointing=False,
                              enable_progress_bar=False, enable_model_summary=False, limit_val_batches=0)
         t0 = time.perf_counter()
-        trainer.fit(module, train_dataloaders=TensorBatches(data, batch, shuffle=True))
+        trainer.fit(module, train_dataloaders=TensorBatches(data, batch, shuffle=True, rows=True))
         return epochs * steps * batch / (time.perf_counter() - t0)
 
 

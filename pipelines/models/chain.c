@@ -58,10 +58,14 @@ typedef struct {
     float *grad_weight, *grad_bias;
 } chain_head;
 
-typedef struct {                                /* window t, joint j, feature i at data + t·sb + j·sj + i·si */
+typedef struct {                                /* window t, joint j, feature i at data + row(t)·sb + j·sj + i·si */
     const float *data;
     int64_t sb, sj, si;
+    const int64_t *rows;                        /* row(t) = rows[t]; NULL: row(t) = t */
 } chain_input;
+
+/* The first float of window t. */
+static inline const float *window_at(const chain_input *x, int64_t t) { return x->data + (x->rows ? x->rows[t] : t) * x->sb; }
 
 int64_t chain_task(void) { return TASK; }
 int64_t chain_ld(void) { return LD; }
@@ -153,20 +157,20 @@ static void transpose_input(float *xt, const chain_input *x, int64_t joints, int
         for (int64_t t = 0; t < tiled_t; t += CV)
             for (int64_t c0 = 0; c0 < tiled_c; c0 += CV) {
                 vf r[CV];
-                for (int k = 0; k < CV; k++) r[k] = *(const vfu *)(x->data + (t0 + t + k) * x->sb + c0);
+                for (int k = 0; k < CV; k++) r[k] = *(const vfu *)(window_at(x, t0 + t + k) + c0);
                 transpose16(r);
                 for (int k = 0; k < CV; k++) vstore(xt + (c0 + k) * LD + t, r[k]);
             }
 #endif
         for (int64_t t = 0; t < n; t++) {
-            const float *w = x->data + (t0 + t) * x->sb;
+            const float *w = window_at(x, t0 + t);
             for (int64_t c = t < tiled_t ? tiled_c : 0; c < rows; c++) xt[c * LD + t] = w[c];
         }
     } else {
         for (int64_t t = 0; t < n; t++)
             for (int64_t j = 0; j < joints; j++)
                 for (int64_t i = 0; i < n_in; i++)
-                    xt[(j * n_in + i) * LD + t] = x->data[(t0 + t) * x->sb + j * x->sj + i * x->si];
+                    xt[(j * n_in + i) * LD + t] = window_at(x, t0 + t)[j * x->sj + i * x->si];
     }
     for (int64_t c = 0; c < rows; c++)
         for (int64_t t = n; t < len; t++) xt[c * LD + t] = 0.f;

@@ -74,9 +74,10 @@ class ChainHead(ctypes.Structure):
 
 
 class ChainInput(ctypes.Structure):
-    """chain.c's chain_input: the windows [batch, joints, features] with their strides (in floats)."""
+    """chain.c's chain_input: the windows [rows, joints, features] with their strides (in floats), and
+    the rows of the batch's windows (int64 [batch]; NULL: the first batch rows)."""
 
-    _fields_ = [("data", _PTR), ("sb", _I64), ("sj", _I64), ("si", _I64)]
+    _fields_ = [("data", _PTR), ("sb", _I64), ("sj", _I64), ("si", _I64), ("rows", _PTR)]
 
 
 _LAYERS, _HEAD, _INPUT = ctypes.POINTER(ChainLayer), ctypes.POINTER(ChainHead), ctypes.POINTER(ChainInput)
@@ -410,17 +411,18 @@ class ChainWorkspace:
         return buffer[:size]
 
 
-def chain_forward(library: ctypes.CDLL, workspace: ChainWorkspace, plan: ChainPlan,
-                  x: torch.Tensor) -> tuple[torch.Tensor, ChainStep]:
-    """Training-mode forward of the whole chain on windows x [B, J, in] (CPU float32, any strides);
-    return logits [B, out] and the step `chain_backward` needs (hold it until the backward has run).
-    Running statistics and the layers' num_batches_tracked are updated in place.
+def chain_forward(library: ctypes.CDLL, workspace: ChainWorkspace, plan: ChainPlan, x: torch.Tensor,
+                  rows: torch.Tensor | None = None) -> tuple[torch.Tensor, ChainStep]:
+    """Training-mode forward of the whole chain on windows x [B, J, in] (CPU float32, any strides),
+    or on the windows x[rows] read where they lie (`rows` int64 [B], contiguous, every one a row of
+    x: the caller checks); return logits [B, out] and the step `chain_backward` needs (hold it until
+    the backward has run). Running statistics and the layers' num_batches_tracked are updated in place.
     """
-    batch = x.shape[0]
+    batch = x.shape[0] if rows is None else rows.shape[0]
     step = workspace.lend(library, plan, batch)
     logits = torch.empty(batch, plan.head_out)
     moments = workspace.scratch("moments", step.tasks * plan.widest * 3, torch.float64)
-    windows = ChainInput(x.data_ptr(), *x.stride())
+    windows = ChainInput(x.data_ptr(), *x.stride(), None if rows is None else rows.data_ptr())
     library.chain_forward(len(plan.layers), step.described, ctypes.byref(step.head), ctypes.byref(windows),
                           step.state[0].data_ptr(), batch, plan.eps, plan.momentum, logits.data_ptr(),
                           moments.data_ptr(), torch.get_num_threads())

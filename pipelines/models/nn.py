@@ -1,7 +1,8 @@
 """The learned detectors' networks: MNN, FC and 1D-CNN (reference/003 §II-B, §III-A; DESIGN §3.3).
 
 All take windows float32 [batch, 6 joints, 5 steps × F] and return 2 logits [batch, 2]
-(index 1 = collision; p(collision) = softmax[:, 1]).
+(index 1 = collision; p(collision) = softmax[:, 1]). The MNN also takes a `WindowRows` batch (rows
+of a window tensor, which its training kernel reads in place: `takes_window_rows`).
 
 - MNN: six joint modules, each 3 hidden layers of 15 (Linear → BatchNorm → ReLU) and a scalar
   output (Linear → BatchNorm), concatenated into a network of 1 or 2 hidden layers of 15 (default 2,
@@ -134,9 +135,9 @@ class _ChainNative(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx: Any, x: torch.Tensor, library: Any, workspace: native.ChainWorkspace,
+    def forward(ctx: Any, x: torch.Tensor, rows: torch.Tensor | None, library: Any, workspace: native.ChainWorkspace,
                 plan: native.ChainPlan, *params: torch.Tensor) -> torch.Tensor:
-        logits, ctx.step = native.chain_forward(library, workspace, plan, x)
+        logits, ctx.step = native.chain_forward(library, workspace, plan, x, rows)
         ctx.save_for_backward(*params)
         return logits
 
@@ -150,7 +151,7 @@ class _ChainNative(torch.autograd.Function):
         ctx.saved_tensors  # noqa: B018 (raises if a parameter was modified in place since the forward)
         grads = native.chain_backward(step, grad_logits)
         step.lease = None  # the saved activations may be reused by the next forward
-        return (None, None, None, None, *grads)
+        return (None, None, None, None, None, *grads)
 
 
 class BatchedLinear(nn.Module):
@@ -246,6 +247,36 @@ def _check_windows(x: torch.Tensor, width: int) -> None:
         raise ValueError(f"windows must be [batch, {N_JOINTS}, {width}], got {tuple(x.shape)}")
 
 
+class WindowRows:
+    """A batch of windows named by their rows in a window tensor: source[rows], not yet gathered.
+
+    The MNN's training kernel reads the rows where they lie, with no copy of the batch (at batch
+    4096 the gather took ~15 % of a training step); everything else calls `windows()`. `out`, if
+    given, is where `windows()` gathers to (a reusable [batch, 6 · 5F] buffer that nothing else uses).
+    """
+
+    __slots__ = ("source", "rows", "out")
+
+    def __init__(self, source: torch.Tensor, rows: torch.Tensor, out: torch.Tensor | None = None) -> None:
+        if source.dim() != 3 or rows.dim() != 1 or rows.dtype != torch.int64 or not rows.is_contiguous():
+            raise ValueError(f"WindowRows takes windows [m, {N_JOINTS}, 5F] and contiguous int64 rows [batch], got "
+                             f"{tuple(source.shape)} and {rows.dtype} {tuple(rows.shape)}")
+        if len(rows):
+            low, high = (int(v) for v in torch.aminmax(rows))
+            if low < 0 or high >= len(source):
+                raise IndexError(f"WindowRows: rows must lie in [0, {len(source)}), got {low} … {high}")
+        self.source, self.rows, self.out = source, rows, out
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def windows(self) -> torch.Tensor:
+        """Return the batch gathered: source[rows], [batch, 6, 5F]."""
+        if self.out is None:
+            return self.source.index_select(0, self.rows)
+        return torch.index_select(self.source, 0, self.rows, out=self.out.view(-1, *self.source.shape[1:]))
+
+
 class ConcatNetwork(nn.Module):
     """The MNN's concatenate network: 6 joint features → 1 or 2 hidden layers of 15 → 2 logits."""
 
@@ -269,6 +300,9 @@ class ConcatNetwork(nn.Module):
 class MNN(nn.Module):
     """Modularized neural network: six joint modules as one batched op, then the concatenate network."""
 
+    #: forward takes `WindowRows` (the training data hands it batches that way).
+    takes_window_rows = True
+
     def __init__(self, n_features: int, concat_layers: int = 2, hidden: int = HIDDEN,
                  module_layers: int = 3, generator: torch.Generator | None = None) -> None:
         super().__init__()
@@ -280,13 +314,18 @@ class MNN(nn.Module):
         self.modules_net = nn.ModuleList(layers)
         self.concat = ConcatNetwork(N_JOINTS, concat_layers, hidden, generator)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Return logits [batch, 2] for windows [batch, 6, 5F]."""
+    def forward(self, x: torch.Tensor | WindowRows) -> torch.Tensor:
+        """Return logits [batch, 2] for windows [batch, 6, 5F], or for the batch `WindowRows` names."""
+        rows = None
+        if isinstance(x, WindowRows):
+            x, rows = x.source, x
         _check_windows(x, self.width)
         if self.training:
-            logits = self._forward_chain(x)
+            logits = self._forward_chain(x, None if rows is None else rows.rows)
             if logits is not None:
                 return logits
+        if rows is not None:
+            x = rows.windows()
         return self.forward_feature_major(x.permute(1, 2, 0))  # [6, 5F, batch] view, no copy
 
     def chain_modules(self) -> list[nn.Module]:
@@ -294,10 +333,13 @@ class MNN(nn.Module):
         network's hidden layers (`JointLinearBN`), then the logits layer (`BatchedLinear`)."""
         return [*self.modules_net, *self.concat.hidden, self.concat.logits]
 
-    def _forward_chain(self, x: torch.Tensor) -> torch.Tensor | None:
-        """Training forward as one kernel call (`_ChainNative`), or None where the kernels do not apply."""
+    def _forward_chain(self, x: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor | None:
+        """Training forward as one kernel call (`_ChainNative`) on x, or on x[rows] read in place;
+        None where the kernels do not apply."""
         library = native.kernels()
-        if library is None or x.shape[0] < 2 or x.requires_grad or not _cpu_float32(x):
+        batch = x.shape[0] if rows is None else rows.shape[0]
+        if library is None or batch < 2 or x.requires_grad or not _cpu_float32(x) or (rows is not None
+                                                                                      and not rows.is_cpu):
             return None
         modules = self.chain_modules()
         if not all(layer.training for layer in modules[:-1]):  # e.g. fine-tuning with frozen joint modules
@@ -308,7 +350,7 @@ class MNN(nn.Module):
         plan = workspace.plan(library, modules)
         if plan is None:
             return None
-        return _ChainNative.apply(x, library, workspace, plan, *plan.params)
+        return _ChainNative.apply(x, rows, library, workspace, plan, *plan.params)
 
     def forward_feature_major(self, h: torch.Tensor, input_affine: Affine | None = None) -> torch.Tensor:
         """Return logits [batch, 2] for windows laid out [6, 5F, batch] (the fast scoring layout)."""

@@ -29,6 +29,7 @@ from pipelines.features import (
     window_span,
     windows_at,
 )
+from pipelines.models.nn import WindowRows
 from pipelines.train.config import TrainConfig, TrainConfigError
 
 
@@ -152,12 +153,13 @@ class TensorBatches:
 
     Shuffled: each pass draws a fresh permutation and yields max(1, m // batch) full batches (the
     remainder, different each epoch, is skipped so BatchNorm never sees a batch of 1), gathered into
-    reused buffers (`_GatherBuffers`: a batch is never overwritten while anything holds it).
-    Unshuffled: consecutive slices covering every window.
+    reused buffers (`_GatherBuffers`: a batch is never overwritten while anything holds it), or with
+    `rows`, as `WindowRows` (not gathered: for networks that read them in place, `takes_window_rows`;
+    `windows()` gathers into the same buffers). Unshuffled: consecutive slices covering every window.
     """
 
-    def __init__(self, data: WindowSet, batch_size: int, shuffle: bool, seed: int = 0) -> None:
-        self.data, self.batch_size, self.shuffle = data, batch_size, shuffle
+    def __init__(self, data: WindowSet, batch_size: int, shuffle: bool, seed: int = 0, rows: bool = False) -> None:
+        self.data, self.batch_size, self.shuffle, self.rows = data, batch_size, shuffle, rows
         self.generator = torch.Generator().manual_seed(seed)
         self._flat = data.windows.flatten(1)
         self._buffers = _GatherBuffers(min(batch_size, len(data)), self._flat.shape[1])
@@ -178,22 +180,27 @@ class TensorBatches:
         order = torch.randperm(len(self.data), generator=self.generator)
         for i in range(len(self)):
             idx = order[i * self.batch_size:(i + 1) * self.batch_size]
-            windows = torch.index_select(self._flat, 0, idx, out=self._buffers.take()[:len(idx)])
-            yield windows.view(-1, *shape), self.data.labels.index_select(0, idx)
+            labels = self.data.labels.index_select(0, idx)
+            out = self._buffers.take()[:len(idx)]
+            if self.rows:
+                yield WindowRows(self.data.windows, idx, out), labels
+            else:
+                yield torch.index_select(self._flat, 0, idx, out=out).view(-1, *shape), labels
 
 
 class WindowDataModule(pl.LightningDataModule):
     """Lightning data module over recordings: scaler, training and validation windows, batches.
 
     The scaler is fitted on the training split unless one is given (fine-tuning keeps the baseline's).
+    With `window_rows` the training batches come as `WindowRows` (see `TensorBatches`).
     """
 
     def __init__(self, recordings: Sequence[Recording], input_version: str, config: TrainConfig,
-                 scaler: MinMaxScaler | None = None) -> None:
+                 scaler: MinMaxScaler | None = None, window_rows: bool = False) -> None:
         super().__init__()
         if not recordings:
             raise TrainConfigError("no recordings to train on")
-        self.config = config
+        self.config, self.window_rows = config, window_rows
         parts = [split_by_time(rec, config.val_fraction) for rec in recordings]
         train_parts = [p[0] for p in parts]
         val_parts = [p[1] for p in parts if p[1] is not None]
@@ -213,7 +220,8 @@ class WindowDataModule(pl.LightningDataModule):
 
     def train_dataloader(self) -> TensorBatches:
         """Shuffled full batches of training windows (seeded: same seed, same batch order)."""
-        return TensorBatches(self.train_set, self.config.batch_size, shuffle=True, seed=self.config.seed)
+        return TensorBatches(self.train_set, self.config.batch_size, shuffle=True, seed=self.config.seed,
+                             rows=self.window_rows)
 
     def val_dataloader(self) -> TensorBatches:
         """Consecutive large batches of validation windows."""

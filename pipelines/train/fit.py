@@ -89,7 +89,8 @@ def fit_neural(detector: NeuralDetector, recordings: Sequence[Recording], out_di
             detector.network = build_network(detector.network_kind, detector.network.n_features,
                                              seed=config.seed, **detector.arch)
         data = WindowDataModule(recordings, detector.input_version, config,
-                                scaler=detector.scaler if warm_start else None)
+                                scaler=detector.scaler if warm_start else None,
+                                window_rows=getattr(detector.network, "takes_window_rows", False))
         steps = max(1, len(data.train_set) // config.batch_size)
         module = ClassifierModule(detector.network, config, steps_per_epoch=steps)
         with contextlib.ExitStack() as stack:

@@ -1,3 +1,4 @@
+import contextlib
 import copy
 import logging
 import shutil
@@ -7,7 +8,7 @@ import torch
 import torch.nn.functional as F
 
 from pipelines.models import native
-from pipelines.models.nn import build_network
+from pipelines.models.nn import WindowRows, build_network
 
 needs_compiler = pytest.mark.skipif(not any(shutil.which(c) for c in ("cc", "gcc")), reason="no C compiler")
 
@@ -209,6 +210,30 @@ def test_chain_results_do_not_depend_on_the_thread_count_or_the_input_strides():
         for part in (1, 2):
             assert other[part].keys() == results[0][part].keys()
             assert all(torch.equal(other[part][n], t) for n, t in results[0][part].items())
+
+
+@needs_compiler
+@pytest.mark.parametrize("path", ["chain kernel", "layer by layer", "torch"])
+def test_a_window_rows_batch_trains_as_its_gathered_windows(path):
+    """Rows read in place by the chain kernel, or gathered for the other paths: the same bits as
+    the tensor batch source[rows], from a contiguous or a strided source."""
+    source, labels = _windows(3000, seed=3)
+    rows = torch.randperm(3000, generator=torch.Generator().manual_seed(1))[:1000]
+    switch = {"chain kernel": contextlib.nullcontext, "layer by layer": native.layer_by_layer,
+              "torch": native.disabled}[path]
+    for windows in (source, source.transpose(0, 1).contiguous().transpose(0, 1)):
+        with switch():
+            logits = build_network("mnn", 4)(WindowRows(windows, rows))
+            assert (type(logits.grad_fn).__name__ == "_ChainNativeBackward") == (path == "chain kernel")
+            network = build_network("mnn", 4, seed=6)
+            in_place = _mnn_step(network, WindowRows(windows, rows), labels[rows])
+            gathered = _mnn_step(build_network("mnn", 4, seed=6), windows[rows], labels[rows])
+            network.eval()
+            assert torch.equal(network(WindowRows(windows, rows)), network(windows[rows]))
+        assert torch.equal(in_place[0], gathered[0])
+        for part in (1, 2):
+            assert in_place[part].keys() == gathered[part].keys()
+            assert all(torch.equal(in_place[part][n], t) for n, t in gathered[part].items())
 
 
 @needs_compiler

@@ -4,6 +4,7 @@ import torch
 from train_fixtures import synthetic_recording
 
 from pipelines.features import input_features
+from pipelines.models.nn import WindowRows
 from pipelines.train import (
     TensorBatches,
     TrainConfigError,
@@ -96,6 +97,16 @@ def test_a_batch_saved_by_autograd_is_never_overwritten():
         next(batches)
     loss.backward()
     assert torch.equal(weight.grad[1:], _expected_batches(data, 100, 2)[0][:, 1:].sum(0))
+
+
+def test_shuffled_batches_as_window_rows_name_the_same_windows():
+    data = _numbered()
+    tensors = [(x.clone(), y) for x, y in TensorBatches(data, 128, shuffle=True, seed=4)]
+    rows = list(TensorBatches(data, 128, shuffle=True, seed=4, rows=True))
+    assert len(rows) == len(tensors) and all(isinstance(r, WindowRows) for r, _ in rows)
+    for (r, y), (x, want_y) in zip(rows, tensors, strict=True):
+        assert r.source is data.windows and torch.equal(r.windows(), x) and torch.equal(y, want_y)
+    assert len({r.windows().data_ptr() for r, _ in rows}) == len(rows)  # all held: none overwritten
 
 
 def test_gather_buffers_are_reused_once_released():

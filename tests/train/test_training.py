@@ -7,6 +7,7 @@ import torch
 from train_fixtures import synthetic_recording
 
 from pipelines.models import MNNDetector, load_detector
+from pipelines.models.nn import MNN
 from pipelines.train import TRAIN_CONFIG_FILE, TrainConfigError, train_detector
 
 FAST = {"batch_size": 64, "num_threads": 1}
@@ -47,6 +48,16 @@ def test_same_seed_same_weight_bits(separable_recording, tmp_path):
     assert all(same)
     assert not torch.equal(runs[0].network.modules_net[0].weight, runs[2].network.modules_net[0].weight)
     assert not torch.are_deterministic_algorithms_enabled()  # the run's flag is restored afterwards
+
+
+def test_the_mnn_trains_on_window_rows_to_the_same_bits(separable_recording, monkeypatch):
+    """Its batches come as rows read in place by the chain kernel; gathered first, the model is the same."""
+    in_place = train_detector("mnn", "ver4", [separable_recording], None, max_epochs=2, seed=3, **FAST)
+    monkeypatch.setattr(MNN, "takes_window_rows", False)
+    gathered = train_detector("mnn", "ver4", [separable_recording], None, max_epochs=2, seed=3, **FAST)
+    for (name, a), b in zip(in_place.network.state_dict().items(), gathered.network.state_dict().values(),
+                            strict=True):
+        assert torch.equal(a, b), name
 
 
 @pytest.mark.parametrize("kind", ["fc", "cnn1d"])
