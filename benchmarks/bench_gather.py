@@ -1,7 +1,9 @@
 """The MNN's training batches read in place (`WindowRows`) against gathered into a batch tensor first.
 
-Two A/Bs in this process, on the same random Ver4-shaped windows, 2 threads by default:
+Three A/Bs in this process, on the same random Ver4-shaped windows, 2 threads by default:
 
+- the gather alone: `index_select` of a random batch into a fresh tensor against into a reused
+  buffer (what TensorBatches does), alternating; medians.
 - the forward: `index_select` of a random batch into a reused buffer, then the chain kernel's
   forward on it, against the forward reading the same rows where they lie (alternating step by
   step; medians; the backward runs after each, untimed). Also checks that both give the same bits.
@@ -27,6 +29,22 @@ from bench_train import dataset
 from pipelines.models import native
 from pipelines.models.nn import MNN, WindowRows, build_network
 from pipelines.train import TensorBatches, WindowSet
+
+
+def gather_times(data: WindowSet, batch: int, steps: int) -> tuple[float, float]:
+    """Return the median ms of gathering a random batch into a fresh tensor and into a reused one."""
+    source, buffer = data.windows, torch.empty(batch, *data.windows.shape[1:])
+    times: dict[str, list[float]] = {"fresh": [], "reused": []}
+    for step in range(steps):
+        order = torch.randperm(len(source))
+        for slot, mode in enumerate(("fresh", "reused") if step % 2 else ("reused", "fresh")):
+            rows = order[slot * batch:(slot + 1) * batch]
+            t0 = time.perf_counter()
+            batch_windows = source.index_select(0, rows) if mode == "fresh" else torch.index_select(
+                source, 0, rows, out=buffer)
+            times[mode].append(time.perf_counter() - t0)
+            del batch_windows
+    return 1e3 * statistics.median(times["fresh"]), 1e3 * statistics.median(times["reused"])
 
 
 def forward_times(data: WindowSet, batch: int, steps: int) -> tuple[float, float, bool]:
@@ -82,7 +100,7 @@ def loop_rates(data: WindowSet, batch: int, epochs: int) -> tuple[float, float]:
 
 
 def main() -> None:
-    """Print both A/Bs for each batch size."""
+    """Print the three A/Bs for each batch size."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--windows", type=int, default=400_000)
     parser.add_argument("--batch", type=int, nargs="+", default=[2048, 4096, 8192])
@@ -97,11 +115,13 @@ def main() -> None:
     print(f"batch gather A/B, Ver4, {args.windows} windows, {args.threads} thread(s), "
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
     for batch in args.batch:
+        fresh, reused = gather_times(data, batch, args.steps)
         gathered, rows, same = forward_times(data, batch, args.steps)
         loop_gathered, loop_rows = loop_rates(data, batch, args.epochs)
-        print(f"batch {batch:>5}: forward gathered {gathered:.3f} ms, rows in place {rows:.3f} ms "
-              f"(saves {gathered - rows:.3f} ms, same bits: {same}) | training loop gathered "
-              f"{loop_gathered:,.0f}/s, rows {loop_rows:,.0f}/s ({loop_rows / loop_gathered:.2f}x)")
+        print(f"batch {batch:>5}: gather into a fresh tensor {fresh:.3f} ms, into a reused one {reused:.3f} ms | "
+              f"forward gathered {gathered:.3f} ms, rows in place {rows:.3f} ms (saves {gathered - rows:.3f} ms, "
+              f"same bits: {same}) | training loop gathered {loop_gathered:,.0f}/s, rows {loop_rows:,.0f}/s "
+              f"({loop_rows / loop_gathered:.2f}x)")
 
 
 if __name__ == "__main__":
