@@ -122,8 +122,8 @@ def storage_users_countable() -> bool:
 class _GatherBuffers:
     """Output tensors of the shuffled batches' gather, each reused once nothing else shares it.
 
-    A fresh tensor of some MB costs a page fault per 4 KiB on first touch (glibc maps such
-    allocations anew): at batch 8192 on 2 threads it made the gather 3.0 instead of 1.0 ms. A
+    A fresh tensor of some MB can cost a page fault per 4 KiB on first touch, whenever glibc maps
+    it anew: in one process at batch 8192 on 2 threads, that made the gather 3.0 instead of 1.0 ms. A
     buffer is reused only when no other tensor shares its storage: no batch handed out from it, nor
     any view of one, is alive anywhere (the caller, Lightning's prefetched batch, an autograd
     graph). Otherwise the batch goes into a fresh tensor, kept for later while there are fewer
