@@ -28,6 +28,7 @@ training benchmark.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import torch
@@ -251,30 +252,35 @@ class WindowRows:
     """A batch of windows named by their rows in a window tensor: source[rows], not yet gathered.
 
     The MNN's training kernel reads the rows where they lie, with no copy of the batch (at batch
-    4096 the gather took ~15 % of a training step); everything else calls `windows()`. `out`, if
-    given, is where `windows()` gathers to (a reusable [batch, 6 · 5F] buffer that nothing else uses).
+    4096 the gather took ~15 % of a training step); everything else calls `windows()`. `buffer`, if
+    given, returns where `windows()` gathers to: a float32 tensor of at least [batch, 6 · 5F] that
+    nothing else uses (called only when the batch is gathered).
     """
 
-    __slots__ = ("source", "rows", "out")
+    __slots__ = ("source", "rows", "buffer")
 
-    def __init__(self, source: torch.Tensor, rows: torch.Tensor, out: torch.Tensor | None = None) -> None:
+    def __init__(self, source: torch.Tensor, rows: torch.Tensor,
+                 buffer: Callable[[], torch.Tensor] | None = None) -> None:
         if source.dim() != 3 or rows.dim() != 1 or rows.dtype != torch.int64 or not rows.is_contiguous():
             raise ValueError(f"WindowRows takes windows [m, {N_JOINTS}, 5F] and contiguous int64 rows [batch], got "
                              f"{tuple(source.shape)} and {rows.dtype} {tuple(rows.shape)}")
+        if rows.device != source.device:
+            raise ValueError(f"WindowRows: rows on {rows.device}, windows on {source.device}")
         if len(rows):
             low, high = (int(v) for v in torch.aminmax(rows))
             if low < 0 or high >= len(source):
                 raise IndexError(f"WindowRows: rows must lie in [0, {len(source)}), got {low} … {high}")
-        self.source, self.rows, self.out = source, rows, out
+        self.source, self.rows, self.buffer = source, rows, buffer
 
     def __len__(self) -> int:
         return len(self.rows)
 
     def windows(self) -> torch.Tensor:
         """Return the batch gathered: source[rows], [batch, 6, 5F]."""
-        if self.out is None:
+        if self.buffer is None:
             return self.source.index_select(0, self.rows)
-        return torch.index_select(self.source, 0, self.rows, out=self.out.view(-1, *self.source.shape[1:]))
+        out = self.buffer()[:len(self.rows)].view(-1, *self.source.shape[1:])
+        return torch.index_select(self.source, 0, self.rows, out=out)
 
 
 class ConcatNetwork(nn.Module):
@@ -337,9 +343,8 @@ class MNN(nn.Module):
         """Training forward as one kernel call (`_ChainNative`) on x, or on x[rows] read in place;
         None where the kernels do not apply."""
         library = native.kernels()
-        batch = x.shape[0] if rows is None else rows.shape[0]
-        if library is None or batch < 2 or x.requires_grad or not _cpu_float32(x) or (rows is not None
-                                                                                      and not rows.is_cpu):
+        batch = x.shape[0] if rows is None else rows.shape[0]  # WindowRows keeps rows on x's device
+        if library is None or batch < 2 or x.requires_grad or not _cpu_float32(x):
             return None
         modules = self.chain_modules()
         if not all(layer.training for layer in modules[:-1]):  # e.g. fine-tuning with frozen joint modules

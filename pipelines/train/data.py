@@ -181,10 +181,10 @@ class TensorBatches:
         for i in range(len(self)):
             idx = order[i * self.batch_size:(i + 1) * self.batch_size]
             labels = self.data.labels.index_select(0, idx)
-            out = self._buffers.take()[:len(idx)]
             if self.rows:
-                yield WindowRows(self.data.windows, idx, out), labels
+                yield WindowRows(self.data.windows, idx, self._buffers.take), labels
             else:
+                out = self._buffers.take()[:len(idx)]
                 yield torch.index_select(self._flat, 0, idx, out=out).view(-1, *shape), labels
 
 

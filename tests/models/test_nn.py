@@ -113,14 +113,16 @@ def test_window_rows_are_checked_and_gather_their_windows():
     rows = torch.tensor([49, 0, 7, 7])
     assert len(WindowRows(source, rows)) == 4
     assert torch.equal(WindowRows(source, rows).windows(), source[rows])
-    out = torch.empty(4, 120)
-    assert torch.equal(WindowRows(source, rows, out).windows(), source[rows])
-    assert torch.equal(out.view(4, 6, 20), source[rows])  # gathered into the given buffer
+    buffer = torch.empty(5, 120)
+    assert torch.equal(WindowRows(source, rows, lambda: buffer).windows(), source[rows])
+    assert torch.equal(buffer[:4].view(4, 6, 20), source[rows])  # gathered into the given buffer
     with pytest.raises(IndexError, match=r"rows must lie in \[0, 50\), got 0 … 50"):
         WindowRows(source, torch.tensor([0, 50]))
     with pytest.raises(IndexError, match="got -1"):
         WindowRows(source, torch.tensor([-1, 3]))
     with pytest.raises(ValueError, match="int64 rows"):
         WindowRows(source, rows.int())
+    with pytest.raises(ValueError, match="rows on meta, windows on cpu"):
+        WindowRows(source, torch.zeros(2, dtype=torch.long, device="meta"))
     with pytest.raises(ValueError, match="windows must be"):
         MNN(4)(WindowRows(torch.rand(50, 6, 15), rows))

@@ -104,9 +104,9 @@ def test_shuffled_batches_as_window_rows_name_the_same_windows():
     tensors = [(x.clone(), y) for x, y in TensorBatches(data, 128, shuffle=True, seed=4)]
     rows = list(TensorBatches(data, 128, shuffle=True, seed=4, rows=True))
     assert len(rows) == len(tensors) and all(isinstance(r, WindowRows) for r, _ in rows)
-    for (r, y), (x, want_y) in zip(rows, tensors, strict=True):
-        assert r.source is data.windows and torch.equal(r.windows(), x) and torch.equal(y, want_y)
-    assert len({r.windows().data_ptr() for r, _ in rows}) == len(rows)  # all held: none overwritten
+    gathered = [r.windows() for r, _ in rows]  # all held at once: none may overwrite another
+    for (r, y), windows, (x, want_y) in zip(rows, gathered, tensors, strict=True):
+        assert r.source is data.windows and torch.equal(windows, x) and torch.equal(y, want_y)
 
 
 def test_gather_buffers_are_reused_once_released():
