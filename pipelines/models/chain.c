@@ -167,10 +167,11 @@ static void transpose_input(float *xt, const chain_input *x, int64_t joints, int
             for (int64_t c = t < tiled_t ? tiled_c : 0; c < rows; c++) xt[c * LD + t] = w[c];
         }
     } else {
-        for (int64_t t = 0; t < n; t++)
+        for (int64_t t = 0; t < n; t++) {
+            const float *w = window_at(x, t0 + t);
             for (int64_t j = 0; j < joints; j++)
-                for (int64_t i = 0; i < n_in; i++)
-                    xt[(j * n_in + i) * LD + t] = window_at(x, t0 + t)[j * x->sj + i * x->si];
+                for (int64_t i = 0; i < n_in; i++) xt[(j * n_in + i) * LD + t] = w[j * x->sj + i * x->si];
+        }
     }
     for (int64_t c = 0; c < rows; c++)
         for (int64_t t = n; t < len; t++) xt[c * LD + t] = 0.f;

@@ -322,17 +322,16 @@ class MNN(nn.Module):
 
     def forward(self, x: torch.Tensor | WindowRows) -> torch.Tensor:
         """Return logits [batch, 2] for windows [batch, 6, 5F], or for the batch `WindowRows` names."""
-        rows = None
-        if isinstance(x, WindowRows):
-            x, rows = x.source, x
-        _check_windows(x, self.width)
+        named = x if isinstance(x, WindowRows) else None
+        windows = x.source if named is not None else x
+        _check_windows(windows, self.width)
         if self.training:
-            logits = self._forward_chain(x, None if rows is None else rows.rows)
+            logits = self._forward_chain(windows, None if named is None else named.rows)
             if logits is not None:
                 return logits
-        if rows is not None:
-            x = rows.windows()
-        return self.forward_feature_major(x.permute(1, 2, 0))  # [6, 5F, batch] view, no copy
+        if named is not None:
+            windows = named.windows()
+        return self.forward_feature_major(windows.permute(1, 2, 0))  # [6, 5F, batch] view, no copy
 
     def chain_modules(self) -> list[nn.Module]:
         """Return the chain the training kernel runs, in order: the joint layers and the concatenate

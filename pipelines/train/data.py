@@ -11,6 +11,7 @@ with a seeded torch.Generator permutation: no Dataset, no per-sample Python.
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
@@ -161,8 +162,7 @@ class TensorBatches:
     def __init__(self, data: WindowSet, batch_size: int, shuffle: bool, seed: int = 0, rows: bool = False) -> None:
         self.data, self.batch_size, self.shuffle, self.rows = data, batch_size, shuffle, rows
         self.generator = torch.Generator().manual_seed(seed)
-        self._flat = data.windows.flatten(1)
-        self._buffers = _GatherBuffers(min(batch_size, len(data)), self._flat.shape[1])
+        self._buffers = _GatherBuffers(min(batch_size, len(data)), math.prod(data.windows.shape[1:]))
 
     def __len__(self) -> int:
         m = len(self.data)
@@ -170,8 +170,7 @@ class TensorBatches:
             return max(1, m // self.batch_size)
         return -(-m // self.batch_size)
 
-    def __iter__(self) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
-        shape = self.data.windows.shape[1:]
+    def __iter__(self) -> Iterator[tuple[torch.Tensor | WindowRows, torch.Tensor]]:
         if not self.shuffle:
             for start in range(0, len(self.data), self.batch_size):
                 stop = start + self.batch_size
@@ -180,12 +179,8 @@ class TensorBatches:
         order = torch.randperm(len(self.data), generator=self.generator)
         for i in range(len(self)):
             idx = order[i * self.batch_size:(i + 1) * self.batch_size]
-            labels = self.data.labels.index_select(0, idx)
-            if self.rows:
-                yield WindowRows(self.data.windows, idx, self._buffers.take), labels
-            else:
-                out = self._buffers.take()[:len(idx)]
-                yield torch.index_select(self._flat, 0, idx, out=out).view(-1, *shape), labels
+            batch = WindowRows(self.data.windows, idx, self._buffers.take)
+            yield batch if self.rows else batch.windows(), self.data.labels.index_select(0, idx)
 
 
 class WindowDataModule(pl.LightningDataModule):
