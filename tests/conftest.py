@@ -1,4 +1,4 @@
-"""Shared test fixtures: where the read-only shared folder (real-robot samples, papers) lives.
+"""Shared test fixtures: the read-only shared folder (real-robot samples, papers), and twin transfer data.
 
 The shared folder is found through the FLEET_SHARED environment variable, else as ../shared
 relative to the repository root. Tests that need it skip cleanly when it is absent.
@@ -7,6 +7,7 @@ relative to the repository root. Tests that need it skip cleanly when it is abse
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
@@ -39,3 +40,44 @@ def m0609_sample(shared_dir: Path) -> Path:
     if not all((folder / name).is_file() for name in needed):
         pytest.skip(f"real M0609 sample not found under {folder}")
     return folder
+
+
+#: How the fixture's baseline MNN is trained (seed aside).
+BASELINE_TRAINING = {"max_epochs": 40, "num_threads": 1, "batch_size": 512}
+
+
+@dataclass
+class TransferData:
+    """Twin recordings of two source units and a target, and a small baseline MNN trained on the sources."""
+
+    baseline_dir: Path
+    source_collisions: list[Path]
+    source_pool: list[Path]
+    target_upload: list[Path]
+    target: list  # list[Recording]
+    source_free: list[Path]
+    baseline_training: dict = field(default_factory=lambda: dict(BASELINE_TRAINING))
+
+
+@pytest.fixture(scope="session")
+def transfer_data(tmp_path_factory) -> TransferData:
+    from pipelines.data.recording import read_recording, write_recording
+    from pipelines.sim import Session, simulate, twin_config
+    from pipelines.train import train_detector
+
+    root = tmp_path_factory.mktemp("transfer")
+    twin = twin_config("ur5")
+
+    def sim(serial: str, scenario: str, tool: float, seconds: float, session: str) -> Path:
+        rec = simulate(twin, Session(serial, 3, scenario, tool, seconds, session=session))
+        return write_recording(rec, root / f"{serial}_{scenario}_{tool:g}_{session}.parquet")
+
+    # 10 min of collisions on two units and two tools, 4 min of free motion (the baseline is seed 0 of
+    # the three MNNs that test_detectors_on_twin.py holds against MOB + friction)
+    source = [sim(f"SRC-{1 + i % 2}", "collision_session", (2.0, 0.0)[i // 2], 150, f"a{i}") for i in range(4)]
+    source_free = [sim("SRC-1", "free_motion", tool, 120, f"b{i}") for i, tool in enumerate((2.0, 0.0))]
+    pool = [sim("SRC-1", "collision_session", 2.0, 150, "pool"), sim("SRC-2", "collision_session", 0.0, 150, "pool")]
+    target = [sim("TGT-3", "free_motion", 2.0, 150, "u0"), sim("TGT-3", "free_motion", 0.0, 150, "u1")]
+    baseline = root / "baseline"
+    train_detector("mnn", "ver4", source + source_free, out_dir=baseline, **BASELINE_TRAINING, seed=0)
+    return TransferData(baseline, source, pool, target, [read_recording(p) for p in target], source_free)

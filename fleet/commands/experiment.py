@@ -118,7 +118,7 @@ def transfer(
     """Reference/003 §V on twin units: Table VI, Fig. 9, Fig. 10, Table VII, next to the paper's numbers."""
     from pipelines.experiments.transfer import TransferError, TransferSettings, rerender, run_transfer
     from pipelines.experiments.transfer_data import TransferDataError
-    from pipelines.train.job import FinetuneJobError
+    from pipelines.jobs.finetune_job import FinetuneJobError
     from pipelines.train.mixture import MixtureError
 
     console = Console()

@@ -17,7 +17,7 @@ from pipelines.atomic import write_json_atomic
 from pipelines.data.recording import RecordingError
 from pipelines.models import DetectorError
 from pipelines.train.finetune import FINETUNE_DEFAULTS
-from pipelines.train.job import FinetuneJobError, FinetuneJobSpec, FinetuneResult, manifest_extra, run_finetune_job
+from pipelines.jobs.finetune_job import FinetuneJobError, FinetuneJobSpec, FinetuneResult, manifest_extra, run_finetune_job
 from pipelines.train.mixture import MixtureError
 
 

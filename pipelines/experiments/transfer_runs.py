@@ -6,7 +6,7 @@
   model re-evaluated at another threshold without scoring again.
 - Fine-tunings on the target's whole upload (`pipelines.train.finetune.finetune_network` with the
   per-epoch probe on the target's test set): the final detector and every probed epoch.
-- Fine-tuning jobs (`pipelines.train.job.run_finetune_job`): the job folder plus the experiment's
+- Fine-tuning jobs (`pipelines.jobs.finetune_job.run_finetune_job`): the job folder plus the experiment's
   summary, written last (its presence marks the run complete).
 """
 
@@ -214,7 +214,7 @@ class JobRequest:
 
 def _job_defaults() -> dict[str, Any]:
     """Return every optional FinetuneJobSpec field at its current default, JSON-ready."""
-    from pipelines.train.job import FinetuneJobSpec
+    from pipelines.jobs.finetune_job import FinetuneJobSpec
 
     values = {name: field.get_default(call_default_factory=True)
               for name, field in FinetuneJobSpec.model_fields.items() if not field.is_required()}
@@ -224,7 +224,7 @@ def _job_defaults() -> dict[str, Any]:
 def run_job(request: JobRequest, folder: Path, baseline_dir: Path, upload: Sequence[FleetFile],
             source_collisions: Sequence[FleetFile], unit: TestUnit, work: Path, log: Log) -> JobRun:
     """Run the production fine-tuning job (or reuse it) and evaluate its model on the target test set."""
-    from pipelines.train.job import FinetuneJobSpec, run_finetune_job
+    from pipelines.jobs.finetune_job import FinetuneJobSpec, run_finetune_job
 
     summary = folder / RUN_FILE
     if summary.is_file():

@@ -228,7 +228,7 @@ def test_a_job_is_cached_under_every_option_the_job_resolves(tmp_path: Path,
     # a job's folder is its cache: an option left at the job's default is part of the key as the code
     # resolves it, so that changing a default (e.g. the line search's range) cannot reuse a stale job
     from pipelines.experiments.transfer_runs import JobRequest, _job_defaults
-    from pipelines.train.job import FinetuneJobSpec
+    from pipelines.jobs.finetune_job import FinetuneJobSpec
 
     assert _job_defaults()["line_search"]["max_ratio"] == 0.1
     request = JobRequest("auto", "auto", calibrate_threshold=True, seed=0, options={"max_epochs": 2})

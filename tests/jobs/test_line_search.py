@@ -11,7 +11,7 @@ import pytest
 from pydantic import ValidationError
 
 from pipelines.acceptance.gates import load_gates
-from pipelines.train.job import LineSearch, SensitivityTarget, Try, _search, sensitivity_target
+from pipelines.jobs.finetune_job import LineSearch, SensitivityTarget, Try, _search, sensitivity_target
 
 GATES = load_gates()  # mean DD limit 20 ms, FPn upper bound limit with CF from the default file
 FP_LIMIT = GATES.false_positives.fpn_per_hour_upper95_max_cf

@@ -10,7 +10,7 @@ from pipelines.acceptance.gates import load_gates
 from pipelines.evaluate import evaluate_many
 from pipelines.export import load_onnx_detector, score_recording_onnx
 from pipelines.models import load_detector
-from pipelines.train.job import FinetuneJobError, FinetuneJobSpec, run_finetune_job
+from pipelines.jobs.finetune_job import FinetuneJobError, FinetuneJobSpec, run_finetune_job
 
 LENIENT = """schema_version = 1
 name = "test-lenient"
@@ -132,7 +132,7 @@ def test_baseline_must_be_a_neural_detector(transfer_data, tmp_path):
 
 
 def test_auto_collision_ratio_reports_each_try_and_the_target_it_searched_for(transfer_data, tmp_path):
-    from pipelines.train.job import LineSearch
+    from pipelines.jobs.finetune_job import LineSearch
 
     gates = _gates(tmp_path)
     spec = _spec(transfer_data, tmp_path, gates=gates, collision_ratio="auto",

@@ -1,0 +1,1 @@
+"""The per-unit jobs that combine training, evaluation, acceptance and export (DESIGN §2)."""
