@@ -1,0 +1,1 @@
+"""Per-unit acceptance reports (HTML + JSON) and the unit verdict the station writes."""
