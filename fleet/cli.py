@@ -19,6 +19,7 @@ from fleet.commands.data import import_cmd, inspect_cmd  # noqa: E402
 from fleet.commands.evaluate import evaluate_cmd  # noqa: E402
 from fleet.commands.experiment import experiment_app  # noqa: E402
 from fleet.commands.finetune import finetune_cmd  # noqa: E402
+from fleet.commands.report import report_app  # noqa: E402
 from fleet.commands.sim import sim_app  # noqa: E402
 from fleet.commands.train import train_cmd  # noqa: E402
 from registry.cli import registry_app  # noqa: E402
@@ -31,6 +32,7 @@ app.command("evaluate")(evaluate_cmd)
 app.command("finetune")(finetune_cmd)
 app.add_typer(experiment_app, name="experiment")
 app.add_typer(registry_app, name="registry")
+app.add_typer(report_app, name="report")
 
 if __name__ == "__main__":  # pragma: no cover
     app()
