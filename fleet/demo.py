@@ -13,6 +13,7 @@ from __future__ import annotations
 import shutil
 import sys
 import time
+from datetime import UTC, datetime
 from pathlib import Path
 
 import torch
@@ -22,7 +23,7 @@ from pipelines.data.recording import read_recording
 from pipelines.export import export_detector
 from pipelines.sim.fleet import load_fleet_config, read_manifest, run_fleet
 from pipelines.train import train_detector
-from pipelines.jobs.finetune_job import FinetuneJobSpec, manifest_extra, run_finetune_job
+from pipelines.jobs.finetune_job import FinetuneJobSpec, FinetuneResult, manifest_extra, run_finetune_job
 from registry.api import Registry
 from registry.manifest import load_manifest_extra
 
@@ -59,7 +60,7 @@ def baseline(root: Path, data: Path, reg: Registry) -> Path:
     return out
 
 
-def finetune(root: Path, data: Path, base: Path, reg: Registry) -> None:
+def finetune(root: Path, data: Path, base: Path, reg: Registry) -> tuple[FinetuneJobSpec, FinetuneResult]:
     """Fine-tune for the target unit, gate it, and publish the signed model as unit/SN@candidate."""
     spec = FinetuneJobSpec(baseline=base, target=_files(data, "target", "upload"),
                            source_collisions=_files(data, "source", "pool", "collision_session"),
@@ -73,7 +74,7 @@ def finetune(root: Path, data: Path, base: Path, reg: Registry) -> None:
                       f"{'pass' if check.passed else 'FAIL'}", highlight=False)
     if not result.accepted or result.model_path is None:
         console.print("  no model published: a model that fails its gates is never released", highlight=False)
-        return
+        return spec, result
     serial = read_recording(spec.target[0]).header.serial
     parent = reg.resolve("mnn-ur5@production")
     extra = load_manifest_extra(manifest_extra(result, spec, parent=(parent.name, parent.version)))
@@ -85,6 +86,30 @@ def finetune(root: Path, data: Path, base: Path, reg: Registry) -> None:
     console.print(f"  unit/{serial}:{manifest.version} signed (key {key}) and set as candidate; "
                   f"registry verify: {report.checked} models, "
                   f"{'ok' if report.ok else report.problems}", highlight=False)
+    return spec, result
+
+
+def report(home: Path, spec: FinetuneJobSpec, result: FinetuneResult, started: datetime) -> Path:
+    """Write the unit's verdict as a station would, its acceptance report and the line's index; return the index."""
+    from fleet.commands.report import write_unit_reports
+    from pipelines.report.verdict import ModelRef, UnitVerdict, write_verdict
+
+    header = read_recording(spec.target[0]).header
+    model = None
+    if result.model_path is not None:
+        with Registry.open_home(home) as reg:
+            m = reg.resolve(f"unit/{header.serial}@candidate")
+        model = ModelRef(name=m.name, version=m.version, sha256=m.artifact.sha256,
+                         parent=f"{m.parent.name}:{m.parent.version}" if m.parent else None)
+    verdict = UnitVerdict(serial=header.serial, robot_model=header.robot_model, tool_kg=header.tool_mass_kg,
+                          station="demo", started_at=started, finished_at=datetime.now(UTC),
+                          outcome="accepted" if result.accepted else "rejected", exit_code=0 if result.accepted else 1,
+                          reasons=[] if result.accepted else [result.verdict.summary()], job_dir=spec.out.resolve(),
+                          model=model)
+    write_verdict(home, verdict)
+    html, index = write_unit_reports(home, header.serial)
+    console.print(f"  acceptance report of {header.serial}: {html}", highlight=False)
+    return index
 
 
 def main(argv: list[str]) -> None:
@@ -93,7 +118,7 @@ def main(argv: list[str]) -> None:
     root = Path(argv[0]) if argv else Path("runs/demo")
     for stale in ("job", "baseline", "home"):
         shutil.rmtree(root / stale, ignore_errors=True)
-    started = time.perf_counter()
+    started, started_at = time.perf_counter(), datetime.now(UTC)
     console.rule("1. digital twin: two source units and one target")
     data = simulate(root)
     with Registry.open_home(root / "home") as reg:
@@ -101,9 +126,12 @@ def main(argv: list[str]) -> None:
         console.rule("2. baseline MNN on the source units")
         base = baseline(root, data, reg)
         console.rule("3. fine-tune for the target unit: data mixture, gates, signed ONNX")
-        finetune(root, data, base, reg)
+        spec, result = finetune(root, data, base, reg)
+    console.rule("4. acceptance report and the index of the line")
+    index = report(root / "home", spec, result, started_at)
     elapsed = time.perf_counter() - started
     console.rule(f"done in {elapsed:.0f} s; inspect with: fleet registry list --home {root / 'home'}")
+    console.print(f"index of the line: {index}", highlight=False)
 
 
 if __name__ == "__main__":
