@@ -25,7 +25,7 @@ ALARM, OK, FLEET = "#c0392b", "#1f6f8b", "#9aa5ad"
 def _svg(fig: Figure) -> str:
     buf = io.StringIO()
     with matplotlib.rc_context(_STYLE):
-        fig.savefig(buf, format="svg", metadata={"Date": None, "Creator": None}, bbox_inches="tight")
+        fig.savefig(buf, format="svg", metadata={"Date": None, "Creator": None, "Format": None, "Type": None}, bbox_inches="tight")
     text = buf.getvalue()
     return text[text.index("<svg"):]
 
@@ -38,19 +38,21 @@ def _figure(height_in: float, ncols: int = 1, nrows: int = 1) -> tuple[Figure, n
 
 
 def delay_histogram(delays_ms: list[float], mean_limit_ms: float | None, p95_limit_ms: float | None) -> str:
-    """Histogram of detection delays (ms) over detected held-out collisions, with the gate limits."""
+    """Histogram of detection delays (ms) over detected held-out collisions, with the gate limits in range."""
     fig, (ax,) = _figure(2.2)
     with matplotlib.rc_context(_STYLE):
+        top = max(delays_ms, default=50.0) * 1.3 + 1
         if delays_ms:
-            top = max(max(delays_ms), p95_limit_ms or 0) * 1.05 + 1
             ax.hist(delays_ms, bins=np.linspace(0, top, 31), color=OK)
             ax.axvline(float(np.mean(delays_ms)), color="black", lw=1, label=f"mean {np.mean(delays_ms):.1f} ms")
         else:
             ax.text(0.5, 0.5, "no collision was detected", transform=ax.transAxes, ha="center")
         for limit, style, name in ((mean_limit_ms, "--", "mean limit"), (p95_limit_ms, ":", "p95 limit")):
-            if limit is not None:
+            if limit is not None and limit <= top * 2:
                 ax.axvline(limit, color=ALARM, ls=style, lw=1, label=f"{name} {limit:g} ms")
-        ax.set(xlabel="detection delay (ms)", ylabel="collisions")
+            elif limit is not None:
+                ax.plot([], [], ls=style, color=ALARM, label=f"{name} {limit:g} ms (off scale)")
+        ax.set(xlabel="detection delay (ms)", ylabel="collisions", xlim=(0, None))
         ax.legend(frameon=False, loc="upper right")
     return _svg(fig)
 

@@ -34,8 +34,9 @@ DEFECT_JOINT, DEFECT_FACTOR = 2, 3.0  # joint 3 (index 2) drags
 T0 = datetime(2026, 12, 1, 8, 0, tzinfo=UTC)
 
 
-def _simulate_unit(root: Path, serial: str, defect: bool) -> list[Path]:
-    """Two 75 s free-motion recordings of a twin unit (2 kg then 0 kg tool), optionally with a dragging joint."""
+def _simulate_unit(root: Path, serial: str, defect: bool, tools: tuple[float, ...] = (2.0, 0.0),
+                   seconds: float = 75) -> list[Path]:
+    """Free-motion recordings of a twin unit (one per tool, kg), optionally with a dragging joint."""
     import pipelines.sim.runner as runner
     from pipelines.data.recording import write_recording
     from pipelines.sim import Session, simulate, twin_config
@@ -54,21 +55,24 @@ def _simulate_unit(root: Path, serial: str, defect: bool) -> list[Path]:
     with pytest.MonkeyPatch.context() as mp:
         if defect:
             mp.setattr(runner, "draw_unit", dragging)
-        for i, tool in enumerate((2.0, 0.0)):
-            rec = simulate(twin_config("ur5"), Session(serial, 3, "free_motion", tool, 75, session=f"u{i}"))
+        for i, tool in enumerate(tools):
+            rec = simulate(twin_config("ur5"), Session(serial, 3, "free_motion", tool, seconds, session=f"u{i}"))
             paths.append(write_recording(rec, root / f"{serial}_free_{tool:g}_u{i}.parquet"))
     return paths
 
 
 def friction_figures(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Coulomb (Nm), viscous (Nm·s/rad) and residual std (Nm) per joint, fitted on a recording's free motion."""
+    """Coulomb (Nm), viscous (Nm·s/rad) and residual std (Nm) per joint, fitted on a recording's free motion.
+
+    The residual sees the friction torque τ_f = −f, so the fitted coefficients are the magnitudes negated.
+    """
     from pipelines.data.recording import read_recording
     from pipelines.models.mob import MOBFrictionDetector
 
     mob = MOBFrictionDetector()
     mob.fit([read_recording(path)])
     state = mob.state
-    return state.friction[0], state.friction[4], state.sigma_nm.max(axis=0)
+    return -state.friction[0], -state.friction[4], state.sigma_nm.max(axis=0)
 
 
 def robust_z(value: np.ndarray, fleet: np.ndarray) -> np.ndarray:
@@ -105,7 +109,7 @@ def _job(data, root: Path, name: str, target: list[Path], fpn_limit: float):
     gates = root / f"{name}_gates.toml"
     gates.write_text(LENIENT.format(fpn=fpn_limit))
     spec = FinetuneJobSpec(baseline=data.baseline_dir, target=target, source_collisions=data.source_pool,
-                           out=root / "jobs" / name, gates=gates, holdout_minutes=1.0, max_epochs=2,
+                           out=root / "jobs" / name, gates=gates, holdout_minutes=1.0, max_epochs=1,
                            batch_size=256, threads=1)
     return run_finetune_job(spec)
 
@@ -133,11 +137,12 @@ def unit_verdicts(transfer_data, tmp_path_factory):
     root = tmp_path_factory.mktemp("report")
     tgt4 = _simulate_unit(root, "TGT-4", defect=False)
     tgt9 = _simulate_unit(root, "TGT-9", defect=True)
-    fleet = transfer_data.source_free + transfer_data.source_pool + transfer_data.target_upload + tgt4
-    healthy = [p for p in fleet if "TGT-3" not in p.name]
+    # the fleet: healthy units' free motion with the same 2 kg tool as each unit's first recording
+    fleet = [transfer_data.source_free[0], tgt4[0]] + [
+        _simulate_unit(root, f"FLT-{i}", defect=False, tools=(2.0,), seconds=40)[0] for i in range(1, 7)]
     return {
         "TGT-3": _verdict("TGT-3", _job(transfer_data, root, "tgt3", transfer_data.target_upload, 1e5),
-                          transfer_data.target_upload, unit_health(transfer_data.target_upload, healthy), 0),
+                          transfer_data.target_upload, unit_health(transfer_data.target_upload, fleet), 0),
         "TGT-4": _verdict("TGT-4", _job(transfer_data, root, "tgt4", tgt4, 10.0), tgt4, None, 1),
         "TGT-9": _verdict("TGT-9", _job(transfer_data, root, "tgt9", tgt9, 1e5), tgt9,
                           unit_health(tgt9, fleet), 2),

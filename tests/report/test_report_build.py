@@ -1,4 +1,5 @@
 import json
+import re
 
 import jsonschema
 import pytest
@@ -30,13 +31,15 @@ def test_a_rejected_report_says_which_gate_failed_and_by_how_much_at_the_top(rep
     top = html.index('id="verdict"')
     assert top < html.index('id="identity"') < html.index('id="gates"')
     assert "false_positives.fpn_per_hour_cf failed" in html[top:html.index('id="identity"')]
+    assert "170 /h over the limit 10 /h (18× the limit)" in r.headline.sentence  # 0 of 1 min: bound 180 /h
 
 
 def test_an_accepted_report_carries_the_evidence_rescored_from_the_exported_model(reports, unit_verdicts):
     r = reports["TGT-3"]
     assert r.headline.outcome == "accepted" and all(g.passed for g in r.gates) and not r.headline.failures
-    assert r.headline.sentence.startswith("Unit TGT-3's model unit/TGT-3:1 was accepted: all 8 acceptance gates "
-                                          "passed on ")
+    assert r.headline.sentence.startswith(f"Unit TGT-3's model unit/TGT-3:1 was accepted: all {len(r.gates)} "
+                                          f"acceptance gates passed on {r.detection.events} held-out collisions and "
+                                          "1.0 min of held-out free motion.")
     ev = r.evidence
     assert ev.available and ev.scorer == "onnx" and ev.consistent, ev.note
     assert len(ev.delays_ms) == r.detection.detected and 1 <= len(ev.traces) <= 5
@@ -60,9 +63,9 @@ def test_a_rejected_job_is_rescored_with_its_torch_detector(reports):
 def test_a_dragging_joint_is_flagged_in_the_headline_and_the_health_table(reports):
     r = reports["TGT-9"]
     assert r.headline.outcome == "accepted" and r.headline.health_flagged
-    assert [j.joint for j in r.health.joints if j.flagged] == [3]
+    assert [j.joint for j in r.health.joints if j.flagged] == [3] and r.health.joints[2].z_coulomb > 10
     assert "Unit health is flagged for a person to check: joint 3 (Coulomb friction" in r.headline.sentence
-    assert not reports["TGT-3"].headline.health_flagged
+    assert not reports["TGT-3"].headline.health_flagged and not reports["TGT-3"].health.flagged
     html = render_unit(r)
     assert html.count("<svg") == 4  # delays, traces, false alarms, health (one r_col tried: no search plot)
     assert 'class="flagged"' in html
@@ -97,5 +100,6 @@ def test_the_page_is_self_contained_and_escapes_what_it_shows(reports):
     r.unit.station = "<script>alert(1)</script>"
     html = render_unit(r)
     assert "<script>alert(1)</script>" not in html and "&lt;script&gt;alert(1)&lt;/script&gt;" in html
-    assert "http://" not in html.replace("http://www.w3.org", "") and "https://" not in html
+    assert not re.search(r"""(src|href)\s*=\s*["']?(https?:)?//|@import|url\(\s*["']?(https?:)?//""", html)
+    assert "<meta http-equiv=\"Content-Security-Policy\" content=\"default-src 'none';" in html
     assert "@page { size: A4" in html
