@@ -23,7 +23,7 @@ import pipelines.models.neural as neural
 from pipelines.data.recording import SIGNALS, Recording, RecordingHeader
 from pipelines.features import MinMaxScaler, input_features, input_features_block, windows_feature_major
 from pipelines.models import MNNDetector
-from pipelines.models.nn import NaiveMNN
+from pipelines.models.networks import NaiveMNN
 
 BUDGET = 2_000_000.0
 CHUNK = neural.SCORE_CHUNK

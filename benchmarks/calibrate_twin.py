@@ -27,6 +27,7 @@ from pipelines.models.mob import MOBConfig, MOBFrictionDetector
 from pipelines.sim import Session, TwinConfig, simulate, twin_config
 from pipelines.sim.runner import shared_folder
 from pipelines.sim.statistics import unit_to_unit_ratio
+from pipelines.train.mob_fit import fit_mob
 
 ROWS = (
     "pos err mrad",
@@ -144,7 +145,7 @@ def event_peaks(free: Recording, collision: Recording, tolerance_samples: int = 
     spread of its residual on `free`. `tolerance_samples` opens each window early (real labels lead).
     """
     detector = MOBFrictionDetector(MOBConfig(policy="ksigma"))
-    detector.fit([free])
+    fit_mob(detector, [free])
     excess = np.abs(detector.external_torque(collision))[:, :3]
     sigma = np.abs(detector.external_torque(free))[:, :3].std(axis=0)
     runs = runs_of(collision.collision, collision.segment_start)

@@ -28,6 +28,7 @@ from pipelines.data.recording import Recording
 from pipelines.evaluate import evaluate_detection, ranking_aucs
 from pipelines.evaluate.events import runs_of
 from pipelines.models.mob import MOBConfig, MOBFrictionDetector
+from pipelines.train.mob_fit import fit_mob
 
 REPO = Path(__file__).resolve().parents[1]
 MAP = REPO / "deploy" / "import_maps" / "doosan_m0609.toml"
@@ -66,7 +67,7 @@ def import_both(folder: Path, out: Path) -> tuple[dict[str, Recording], float, f
 def detector_row(cfg: MOBConfig, free: Recording, coll: Recording) -> str:
     """Fit on free, score coll; return one printed line of DD / DF / FPn / AUC."""
     det = MOBFrictionDetector(cfg)
-    det.fit([free])
+    fit_mob(det, [free])
     score = det.score(coll)
     r = evaluate_detection(score, coll.collision, threshold=0.99, cf_ms=10, grace_ms=50,
                            onset_tolerance_ms=200, dt_s=0.01, segments=coll.segment_start)

@@ -20,9 +20,9 @@ from rich.console import Console
 
 from pipelines.data.recording import read_recording
 from pipelines.export import export_detector
+from pipelines.jobs.finetune_job import FinetuneJobSpec, manifest_extra, run_finetune_job
 from pipelines.sim.fleet import load_fleet_config, read_manifest, run_fleet
 from pipelines.train import train_detector
-from pipelines.jobs.finetune_job import FinetuneJobSpec, manifest_extra, run_finetune_job
 from registry.api import Registry
 from registry.manifest import load_manifest_extra
 

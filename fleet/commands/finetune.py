@@ -15,9 +15,15 @@ from rich.table import Table
 from pipelines.acceptance.gates import GateFileError
 from pipelines.atomic import write_json_atomic
 from pipelines.data.recording import RecordingError
+from pipelines.jobs.finetune_job import (
+    FinetuneJobError,
+    FinetuneJobSpec,
+    FinetuneResult,
+    manifest_extra,
+    run_finetune_job,
+)
 from pipelines.models import DetectorError
 from pipelines.train.finetune import FINETUNE_DEFAULTS
-from pipelines.jobs.finetune_job import FinetuneJobError, FinetuneJobSpec, FinetuneResult, manifest_extra, run_finetune_job
 from pipelines.train.mixture import MixtureError
 
 

@@ -19,11 +19,9 @@ step. All parameters are per joint arrays of length 6.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
-import shutil
-import tempfile
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -55,29 +53,24 @@ def kernel_cache_folder() -> Path:
     return kernel_cache_root() / digest.hexdigest()[:20]
 
 
-def _configure_kernel_cache() -> None:
-    folder = kernel_cache_folder()
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        writable = os.access(folder, os.W_OK)
-    except OSError:
-        writable = False
-    if not writable:
-        folder = Path(tempfile.gettempdir()) / "cobot-fleet-kernels" / folder.name
-        folder.mkdir(parents=True, exist_ok=True)
-    numba.config.CACHE_DIR = str(folder)
-    stale = time.time() - 7 * 86400  # caches of sources edited away a week ago
-    for sibling in folder.parent.iterdir():
-        if sibling != folder and sibling.is_dir() and sibling.stat().st_mtime < stale:
-            shutil.rmtree(sibling, ignore_errors=True)
-
-
-_configure_kernel_cache()
-
-
 def compiled(fn: Callable) -> Callable:
-    """Compile a numeric kernel with numba (nopython, no GIL), cached on disk by source content."""
-    return numba.njit(cache=True, nogil=True)(fn)
+    """Compile a numeric kernel with numba (nopython, no GIL), cached on disk by source content.
+
+    The cache folder (`kernel_cache_folder`) is handed to numba for this kernel alone, while it is
+    decorated: numba's global settings are left as they were (NUMBA_CACHE_DIR, if set, still roots
+    the folder). Folders of older sources are never read again and may be deleted at any time.
+    """
+    previous = numba.config.CACHE_DIR
+    numba.config.CACHE_DIR = str(_kernel_cache_folder_cached())
+    try:
+        return numba.njit(cache=True, nogil=True)(fn)
+    finally:
+        numba.config.CACHE_DIR = previous
+
+
+@functools.cache
+def _kernel_cache_folder_cached() -> Path:
+    return kernel_cache_folder()
 
 
 @dataclass(frozen=True)

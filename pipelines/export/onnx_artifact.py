@@ -36,7 +36,7 @@ import torch
 from onnx import TensorProto, helper, numpy_helper
 from torch import nn
 
-from pipelines.models.nn import FC, MNN
+from pipelines.models.networks import FC, MNN
 
 ARTIFACT_SCHEMA_VERSION = "1"
 INPUT_NAME = "window"

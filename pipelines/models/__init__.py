@@ -4,7 +4,7 @@ Importing this package registers every detector type: 'mnn', 'fc', 'cnn1d' (pipe
 and 'mob' (pipelines.models.mob, the model-based MOB + friction detector).
 """
 
-from pipelines.models import base, neural, nn
+from pipelines.models import base, mob, networks, neural
 from pipelines.models.base import (
     DETECTOR_FILE,
     Detector,
@@ -13,6 +13,7 @@ from pipelines.models.base import (
     load_detector,
     register_detector,
 )
+from pipelines.models.networks import CNN1D, FC, MNN, NaiveMNN, build_network, count_parameters
 from pipelines.models.neural import (
     NEURAL_DETECTORS,
     CNN1DDetector,
@@ -20,14 +21,6 @@ from pipelines.models.neural import (
     MNNDetector,
     NeuralDetector,
 )
-from pipelines.models.nn import CNN1D, FC, MNN, NaiveMNN, build_network, count_parameters
-
-try:  # the model-based detector lives in its own module
-    from pipelines.models import mob
-except ModuleNotFoundError as exc:  # pragma: no cover - only while mob.py is absent
-    if exc.name != "pipelines.models.mob":
-        raise
-    mob = None  # type: ignore[assignment]
 
 __all__ = [
     "CNN1D",
@@ -49,6 +42,6 @@ __all__ = [
     "load_detector",
     "mob",
     "neural",
-    "nn",
+    "networks",
     "register_detector",
 ]

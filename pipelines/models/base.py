@@ -1,6 +1,6 @@
 """The one interface every collision detector implements, and the registry of detector types.
 
-A detector is fitted on recordings, scores a recording at its own rate (1 kHz) into a collision
+A detector is fitted on recordings (by pipelines.train), scores a recording at its own rate (1 kHz) into a collision
 probability per sample, and saves itself into a directory (with its fully resolved config) from
 which `load_detector` restores it. The evaluation contract (pipelines.evaluate) only ever sees the
 probabilities.
@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -27,14 +27,10 @@ class DetectorError(ValueError):
 
 
 class Detector(ABC):
-    """A collision detector: fit on recordings, score a recording into p(collision) per sample."""
+    """A collision detector: scores a recording into p(collision) per sample (fitted by pipelines.train)."""
 
     #: Registered type name, e.g. 'mnn', 'fc', 'cnn1d', 'mob'.
     type_name: ClassVar[str]
-
-    @abstractmethod
-    def fit(self, recordings: Sequence[Recording], **options: Any) -> dict[str, Any]:
-        """Fit on labelled recordings; return a summary (e.g. curves, thresholds) for the run log."""
 
     @abstractmethod
     def score(self, recording: Recording) -> np.ndarray:

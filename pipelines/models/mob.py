@@ -11,7 +11,7 @@ reference moves, else that of the position error q_d − q, the direction the po
 The external torque estimate is τ_ext = τ_MOB − τ_f; an alarm is raised when any joint exceeds its
 threshold. Two threshold policies: 'paper' (a fraction of the maximum training error per joint:
 25 % on joints 1–3, 100 % on joints 4–6) and 'ksigma' (k × the free-motion residual σ per joint,
-k chosen on the training recordings for the best event F1 with pipelines.evaluate).
+k chosen on the training recordings for the best event F1: `pipelines.train.mob_fit`).
 
 Standstill, where eq. 18 misses what static friction does: on the real M0609 sample the residual
 at rest does not follow τ_c sgn(τ_h) (a free fit of that level gives 0–3.5 Nm where τ_c is 11–12
@@ -33,7 +33,6 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from pipelines.atomic import write_json_atomic
 from pipelines.data.recording import N_JOINTS, Recording
-from pipelines.evaluate import evaluate_many
 from pipelines.models.base import Detector, DetectorError, register_detector
 
 STATE_FILE = "mob_state.json"
@@ -203,10 +202,12 @@ class MOBFrictionDetector(Detector):
         guard = int(round(self.cfg.free_guard_s * recording.header.rate_hz))
         return ~_dilate(np.asarray(recording.collision, dtype=bool), guard) & ~self._warmup(recording)
 
-    def fit(self, recordings: Sequence[Recording], **options: Any) -> dict[str, Any]:
-        """Fit friction per joint on free motion, then the thresholds of the configured policy."""
-        if options:
-            raise DetectorError(f"unknown fit options for 'mob': {sorted(options)}")
+    def fit_friction(self, recordings: Sequence[Recording]) -> dict[str, Any]:
+        """Fit friction per joint on free motion, σ and max error per group, and the 'paper' thresholds.
+
+        With the 'ksigma' policy the thresholds are σ until `set_k` (pipelines.train picks k on the
+        training recordings with the evaluation contract).
+        """
         if not recordings:
             raise DetectorError("fit needs at least one recording")
         free = [self._free_samples(r) for r in recordings]
@@ -220,36 +221,20 @@ class MOBFrictionDetector(Detector):
         sigma, max_error = _group_stats(error, group)
         self.state = MOBState(friction, sigma, max_error, np.ones_like(sigma))
         if self.cfg.policy == "paper":
-            self.state.thresholds_nm = max_error * np.asarray(self.cfg.paper_fraction)[None, :]
-            k_table: list[dict[str, Any]] = []
+            self.state.thresholds_nm = np.maximum(max_error * np.asarray(self.cfg.paper_fraction)[None, :], 1e-6)
         else:
-            self.state.k, k_table = self._choose_k(recordings)
-            self.state.thresholds_nm = self.state.k * sigma
-        self.state.thresholds_nm = np.maximum(self.state.thresholds_nm, 1e-6)
-        return {"free_samples": int(len(y)), "state": self.state.to_json(), "k_search": k_table}
+            self.set_k(1.0)
+        return {"free_samples": int(len(y))}
 
-    def _choose_k(self, recordings: Sequence[Recording]) -> tuple[float, list[dict[str, Any]]]:
-        """Pick k on the grid: best event F1, then fewest false alarms, then the smallest (most sensitive)."""
-        rates = {r.header.rate_hz for r in recordings}
-        if len(rates) != 1:
-            raise DetectorError(f"ksigma needs training recordings of one rate, got {sorted(rates)} Hz")
-        dt_s = 1.0 / rates.pop()
+    def set_k(self, k: float) -> None:
+        """Set the 'ksigma' thresholds to k × σ per joint and group (Nm)."""
         state = self._fitted()
-        state.thresholds_nm = state.sigma_nm
-        ratios = [(np.where(self._warmup(r), 0.0, self.threshold_ratio(r)), r) for r in recordings]
-        table = []
-        for k in self.cfg.k_grid:
-            parts = [(probability_from_ratio(m / k, r.segment_start), r.collision, r.header.tool_mass_kg,
-                      r.segment_start) for m, r in ratios]
-            report = evaluate_many(parts, threshold=P_AT_THRESHOLD, cf_ms=dt_s * 1e3,
-                                   grace_ms=self.cfg.grace_ms, onset_tolerance_ms=self.cfg.onset_tolerance_ms,
-                                   dt_s=dt_s)
-            denom = 2 * report.detected + report.missed + report.false_positives
-            table.append({"k": k, "events": report.events, "detected": report.detected,
-                          "false_positives": report.false_positives,
-                          "event_f1": 2 * report.detected / denom if denom else 0.0})
-        best = max(table, key=lambda row: (row["event_f1"], -row["false_positives"], -row["k"]))
-        return float(best["k"]), table
+        state.k = float(k)
+        state.thresholds_nm = np.maximum(state.k * state.sigma_nm, 1e-6)
+
+    def warmup_mask(self, recording: Recording) -> np.ndarray:
+        """Return True while the observer settles after each segment start (no alarm is judged there)."""
+        return self._warmup(recording)
 
     # --- persistence --------------------------------------------------------------------------
 

@@ -13,7 +13,6 @@ import inspect
 import os
 import tempfile
 import threading
-from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, ClassVar
@@ -36,7 +35,7 @@ from pipelines.features import (
     windows_feature_major,
 )
 from pipelines.models.base import Detector, DetectorError, register_detector
-from pipelines.models.nn import NETWORKS, build_network, count_parameters
+from pipelines.models.networks import NETWORKS, build_network, count_parameters
 
 WEIGHTS_FILE = "model.pt"
 SCALER_FILE = "scaler.json"
@@ -61,12 +60,6 @@ class NeuralDetector(Detector):
                                      **self.arch)
         self.scaler: MinMaxScaler | None = None
         self.training_config: dict[str, Any] = {}
-
-    def fit(self, recordings: Sequence[Recording], **options: Any) -> dict[str, Any]:
-        """Train the network on labelled recordings with pipelines.train (options: see TrainConfig)."""
-        from pipelines.train.fit import fit_neural
-
-        return fit_neural(self, recordings, **options)
 
     def _scaler(self) -> MinMaxScaler:
         if self.scaler is None:

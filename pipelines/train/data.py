@@ -10,8 +10,6 @@ with a seeded torch.Generator permutation: no Dataset, no per-sample Python.
 
 from __future__ import annotations
 
-import functools
-import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
@@ -30,7 +28,6 @@ from pipelines.features import (
     window_span,
     windows_at,
 )
-from pipelines.models.nn import WindowRows
 from pipelines.train.config import TrainConfig, TrainConfigError
 
 
@@ -101,68 +98,17 @@ def build_windows(recordings: Sequence[Recording], input_version: str, scaler: M
                      torch.from_numpy(np.concatenate(labels)).long())
 
 
-def _storage_users(tensor: torch.Tensor) -> int:
-    """Return how many tensors (views included, wherever held: autograd graphs too) share `tensor`'s storage."""
-    return torch._C._storage_Use_Count(tensor.untyped_storage()._cdata) - 1  # less the temporary storage object
-
-
-@functools.cache
-def storage_users_countable() -> bool:
-    """Return whether torch reports storage users as `_GatherBuffers` needs (a private torch API:
-    checked once on a probe tensor; without it every batch is gathered into a fresh tensor)."""
-    if not hasattr(torch._C, "_storage_Use_Count"):
-        return False
-    probe = torch.empty(4)
-    alone = _storage_users(probe)
-    view = probe.view(2, 2)
-    held = _storage_users(probe)
-    del view
-    return alone == 1 and held == 2 and _storage_users(probe) == 1
-
-
-class _GatherBuffers:
-    """Output tensors of the shuffled batches' gather, each reused once nothing else shares it.
-
-    A fresh tensor of some MB can cost a page fault per 4 KiB on first touch, whenever glibc maps
-    it anew: in one process at batch 8192 on 2 threads, that made the gather 3.0 instead of 1.0 ms. A
-    buffer is reused only when no other tensor shares its storage: no batch handed out from it, nor
-    any view of one, is alive anywhere (the caller, Lightning's prefetched batch, an autograd
-    graph). Otherwise the batch goes into a fresh tensor, kept for later while there are fewer
-    than `keep`.
-    """
-
-    def __init__(self, rows: int, width: int, keep: int = 3) -> None:
-        self.rows, self.width, self.keep = rows, width, keep
-        self.pool: list[torch.Tensor] = []
-        self.reuse = storage_users_countable()
-
-    def take(self) -> torch.Tensor:
-        """Return a [rows, width] float32 tensor that nothing else holds (contents undefined)."""
-        if not self.reuse:
-            return torch.empty(self.rows, self.width)
-        for buffer in self.pool:
-            if _storage_users(buffer) == 1:
-                return buffer
-        buffer = torch.empty(self.rows, self.width)
-        if len(self.pool) < self.keep:
-            self.pool.append(buffer)
-        return buffer
-
-
 class TensorBatches:
     """Iterable of (windows, labels) batches over in-memory tensors, shuffled by a seeded generator.
 
-    Shuffled: each pass draws a fresh permutation and yields max(1, m // batch) full batches (the
-    remainder, different each epoch, is skipped so BatchNorm never sees a batch of 1), gathered into
-    reused buffers (`_GatherBuffers`: a batch is never overwritten while anything holds it), or with
-    `rows`, as `WindowRows` (not gathered: for networks that read them in place, `takes_window_rows`;
-    `windows()` gathers into the same buffers). Unshuffled: consecutive slices covering every window.
+    Shuffled: each pass draws a fresh permutation and yields max(1, m // batch) full batches, each
+    gathered with one `index_select` (the remainder, different each epoch, is skipped so BatchNorm
+    never sees a batch of 1). Unshuffled: consecutive slices covering every window.
     """
 
-    def __init__(self, data: WindowSet, batch_size: int, shuffle: bool, seed: int = 0, rows: bool = False) -> None:
-        self.data, self.batch_size, self.shuffle, self.rows = data, batch_size, shuffle, rows
+    def __init__(self, data: WindowSet, batch_size: int, shuffle: bool, seed: int = 0) -> None:
+        self.data, self.batch_size, self.shuffle = data, batch_size, shuffle
         self.generator = torch.Generator().manual_seed(seed)
-        self._buffers = _GatherBuffers(min(batch_size, len(data)), math.prod(data.windows.shape[1:]))
 
     def __len__(self) -> int:
         m = len(self.data)
@@ -170,7 +116,7 @@ class TensorBatches:
             return max(1, m // self.batch_size)
         return -(-m // self.batch_size)
 
-    def __iter__(self) -> Iterator[tuple[torch.Tensor | WindowRows, torch.Tensor]]:
+    def __iter__(self) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
         if not self.shuffle:
             for start in range(0, len(self.data), self.batch_size):
                 stop = start + self.batch_size
@@ -179,23 +125,21 @@ class TensorBatches:
         order = torch.randperm(len(self.data), generator=self.generator)
         for i in range(len(self)):
             idx = order[i * self.batch_size:(i + 1) * self.batch_size]
-            batch = WindowRows(self.data.windows, idx, self._buffers.take)
-            yield batch if self.rows else batch.windows(), self.data.labels.index_select(0, idx)
+            yield self.data.windows.index_select(0, idx), self.data.labels.index_select(0, idx)
 
 
 class WindowDataModule(pl.LightningDataModule):
     """Lightning data module over recordings: scaler, training and validation windows, batches.
 
     The scaler is fitted on the training split unless one is given (fine-tuning keeps the baseline's).
-    With `window_rows` the training batches come as `WindowRows` (see `TensorBatches`).
     """
 
     def __init__(self, recordings: Sequence[Recording], input_version: str, config: TrainConfig,
-                 scaler: MinMaxScaler | None = None, window_rows: bool = False) -> None:
+                 scaler: MinMaxScaler | None = None) -> None:
         super().__init__()
         if not recordings:
             raise TrainConfigError("no recordings to train on")
-        self.config, self.window_rows = config, window_rows
+        self.config = config
         parts = [split_by_time(rec, config.val_fraction) for rec in recordings]
         train_parts = [p[0] for p in parts]
         val_parts = [p[1] for p in parts if p[1] is not None]
@@ -215,8 +159,7 @@ class WindowDataModule(pl.LightningDataModule):
 
     def train_dataloader(self) -> TensorBatches:
         """Shuffled full batches of training windows (seeded: same seed, same batch order)."""
-        return TensorBatches(self.train_set, self.config.batch_size, shuffle=True, seed=self.config.seed,
-                             rows=self.window_rows)
+        return TensorBatches(self.train_set, self.config.batch_size, shuffle=True, seed=self.config.seed)
 
     def val_dataloader(self) -> TensorBatches:
         """Consecutive large batches of validation windows."""

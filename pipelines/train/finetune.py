@@ -81,8 +81,7 @@ def finetune_network(baseline: NeuralDetector, mixture: WindowSet, out_dir: str 
     if freeze_modules and frozen is None:
         raise ValueError(f"freeze_modules applies to the MNN's joint modules; {detector.type_name} has none")
     with training_context(config):
-        batches = TensorBatches(mixture, min(config.batch_size, len(mixture)), shuffle=True, seed=seed,
-                                rows=getattr(detector.network, "takes_window_rows", False))
+        batches = TensorBatches(mixture, min(config.batch_size, len(mixture)), shuffle=True, seed=seed)
         module = FinetuneModule(detector.network, config, steps_per_epoch=len(batches), frozen=frozen)
         trainer = _trainer(config, out, "train_loss", len(batches), validate=False)
         callback = _ProbeCallback(probe, detector) if probe else None

@@ -29,10 +29,12 @@ from lightning.pytorch.loggers import CSVLogger
 from pipelines.atomic import write_json_atomic
 from pipelines.data.recording import Recording, content_hash, read_recording
 from pipelines.models.base import Detector, detector_types
+from pipelines.models.mob import MOBConfig, MOBFrictionDetector
+from pipelines.models.networks import build_network
 from pipelines.models.neural import NeuralDetector
-from pipelines.models.nn import build_network
 from pipelines.train.config import TrainConfig, TrainConfigError, resolve_config
 from pipelines.train.data import WindowDataModule
+from pipelines.train.mob_fit import fit_mob
 from pipelines.train.module import ClassifierModule
 
 ARCH_KEYS = frozenset({"concat_layers", "hidden", "module_layers", "channels"})
@@ -89,8 +91,7 @@ def fit_neural(detector: NeuralDetector, recordings: Sequence[Recording], out_di
             detector.network = build_network(detector.network_kind, detector.network.n_features,
                                              seed=config.seed, **detector.arch)
         data = WindowDataModule(recordings, detector.input_version, config,
-                                scaler=detector.scaler if warm_start else None,
-                                window_rows=getattr(detector.network, "takes_window_rows", False))
+                                scaler=detector.scaler if warm_start else None)
         steps = max(1, len(data.train_set) // config.batch_size)
         module = ClassifierModule(detector.network, config, steps_per_epoch=steps)
         with contextlib.ExitStack() as stack:
@@ -145,8 +146,6 @@ def _build(detector: str, input_version: str, seed: int, hparams: dict[str, Any]
         arch, train = _split_options(detector, hparams)
         return cls(input_version, seed=seed, arch=arch), {"seed": seed, **train}
     if detector == "mob":
-        from pipelines.models.mob import MOBConfig
-
         return cls(MOBConfig(**hparams)), {}  # type: ignore[call-arg]
     return cls(**hparams), {}
 
@@ -164,9 +163,11 @@ def train_detector(detector: str = "mnn", input_version: str = "ver4",
     recs = _as_recordings(recordings)
     model, options = _build(detector, input_version, seed, hparams)
     if isinstance(model, NeuralDetector):
-        model.fit(recs, out_dir=out_dir, max_epochs=max_epochs, **options)
+        fit_neural(model, recs, out_dir=out_dir, max_epochs=max_epochs, **options)
+    elif isinstance(model, MOBFrictionDetector):
+        fit_mob(model, recs)
     else:
-        model.fit(recs)
+        raise TrainConfigError(f"no training procedure for detector type {detector!r}")
     if out_dir is not None:
         out = Path(out_dir)
         model.save(out)

@@ -21,17 +21,6 @@ from pipelines.train.config import TrainConfig
 class ClassifierModule(pl.LightningModule):
     """Trains `network` (windows [batch, 6, 5F] → logits [batch, 2]) with Adam on cross-entropy."""
 
-    #: Attributes Lightning sets around every hook call, ~50 times a training step, that are never
-    #: parameters, buffers or modules: set directly, past nn.Module.__setattr__'s checks (2.9 against
-    #: 0.5 µs a call on this project's 2-core VM, ≈ 0.1 ms a step).
-    _PLAIN_ATTRIBUTES = frozenset({"_current_fx_name"})
-
-    def __setattr__(self, name: str, value: Any) -> None:
-        if name in ClassifierModule._PLAIN_ATTRIBUTES:
-            object.__setattr__(self, name, value)
-        else:
-            super().__setattr__(name, value)
-
     def __init__(self, network: nn.Module, config: TrainConfig, steps_per_epoch: int) -> None:
         super().__init__()
         self.network = network

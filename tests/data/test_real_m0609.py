@@ -19,6 +19,7 @@ from pipelines.data.summary import summarize
 from pipelines.evaluate import evaluate_detection, ranking_aucs
 from pipelines.evaluate.events import runs_of
 from pipelines.models.mob import MOBConfig, MOBFrictionDetector
+from pipelines.train.mob_fit import fit_mob
 
 pytestmark = pytest.mark.real_data
 
@@ -82,7 +83,7 @@ def test_observer_separates_collisions_from_free_motion(real):
     p95_free = np.percentile(np.abs(free.tau_mob), 95, axis=0)
     assert np.all(p95_coll[:3] > 1.5 * p95_free[:3])
     det = MOBFrictionDetector(MOBConfig(policy="ksigma"))
-    det.fit([free])
+    fit_mob(det, [free])
     ext_coll = np.percentile(np.abs(det.external_torque(coll)[coll.collision]), 95, axis=0)
     ext_free = np.percentile(np.abs(det.external_torque(free)[15:]), 95, axis=0)
     print(f"\np95 |tau_ext| collision vs free (Nm): {np.round(ext_coll, 1)} vs {np.round(ext_free, 1)}")
@@ -93,7 +94,7 @@ def test_observer_separates_collisions_from_free_motion(real):
 def test_mob_friction_detector_on_real_signals(real, policy):
     coll, free = real["random_collision_log4"], real["random_free_log7"]
     det = MOBFrictionDetector(MOBConfig(policy=policy))
-    det.fit([free])
+    fit_mob(det, [free])
     report = evaluate_detection(det.score(coll), coll.collision, threshold=0.99, cf_ms=10, grace_ms=50,
                                 onset_tolerance_ms=200, dt_s=0.01, segments=coll.segment_start)
     dd = report.detection_delay_ms

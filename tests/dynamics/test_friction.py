@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import tempfile
-from pathlib import Path
-
 import numba
 import numpy as np
 import pytest
@@ -120,10 +117,18 @@ def test_bad_parameters_are_named() -> None:
         _params(smoothing_velocity=0.0)
 
 
-def test_compiled_kernels_are_cached_by_source_content() -> None:
+def test_compiled_kernels_are_cached_by_source_content_without_changing_numbas_settings() -> None:
+    import os
+    import subprocess
+    import sys
+
     folder = kernel_cache_folder()
     assert folder == kernel_cache_folder() and len(folder.name) == 20
-    assert numba.config.CACHE_DIR in (
-        str(folder),
-        str(Path(tempfile.gettempdir()) / "cobot-fleet-kernels" / folder.name),
-    )
+    assert numba.config.CACHE_DIR == os.environ.get("NUMBA_CACHE_DIR", "")  # importing changed nothing
+    friction_kernel(_params().as_matrix(), 0, 0.1, 0.0, 0.0, 1.0)
+    assert any(folder.rglob("*friction_kernel*.nbi")), f"no cached kernel under {folder}"
+    probe = ("import numba, pipelines.sim; print(repr(numba.config.CACHE_DIR))")
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    shown = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True, env=env)
+    assert shown.stdout.strip() == "''"
+

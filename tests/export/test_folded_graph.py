@@ -16,7 +16,7 @@ from pipelines.export import (
     folded_layers,
     load_onnx_detector,
 )
-from pipelines.models.nn import build_network
+from pipelines.models.networks import build_network
 
 META = {"model_version": "7", "threshold": "0.99", "cf_ms": "3", "input_layout": "[batch, joint, step*feature]",
         "feature_version": "ver4", "training_data_sha256": "[]", "detector": "test"}

@@ -9,8 +9,9 @@ from fleet.cli import app
 from pipelines.acceptance.gates import load_gates
 from pipelines.evaluate import evaluate_many
 from pipelines.export import load_onnx_detector, score_recording_onnx
-from pipelines.models import load_detector
 from pipelines.jobs.finetune_job import FinetuneJobError, FinetuneJobSpec, run_finetune_job
+from pipelines.models import load_detector
+from pipelines.train.mob_fit import fit_mob
 
 LENIENT = """schema_version = 1
 name = "test-lenient"
@@ -124,7 +125,7 @@ def test_baseline_must_be_a_neural_detector(transfer_data, tmp_path):
     from pipelines.models.mob import MOBFrictionDetector
 
     mob = MOBFrictionDetector()
-    mob.fit([read_recording(transfer_data.target_upload[0])])
+    fit_mob(mob, [read_recording(transfer_data.target_upload[0])])
     mob.save(tmp_path / "mob")
     spec = _spec(transfer_data, tmp_path, gates=_gates(tmp_path))
     with pytest.raises(FinetuneJobError, match="baseline must be a neural detector"):

@@ -19,6 +19,7 @@ from pipelines.models.mob import (
     friction_regressors,
     probability_from_ratio,
 )
+from pipelines.train.mob_fit import fit_mob
 
 RATE_HZ = 1000.0
 TAU_C = np.array([-10.0, -12.0, -5.0, -3.0, -3.5, -3.0])
@@ -82,7 +83,7 @@ def test_registered_as_mob():
 @pytest.mark.parametrize("rest_level", ["coulomb", "fitted"])
 def test_fit_recovers_eq18_friction(free_rec, rest_level):
     det = MOBFrictionDetector(MOBConfig(rest_level=rest_level))
-    det.fit([free_rec])
+    fit_mob(det, [free_rec])
     tau_c, tau_rest, tau_s, beta1, beta2 = det.state.friction
     np.testing.assert_allclose(tau_c, TAU_C, atol=0.05)
     if rest_level == "coulomb":
@@ -104,7 +105,7 @@ def _free_error(det: MOBFrictionDetector, rec: Recording) -> tuple[np.ndarray, n
 def test_paper_policy_is_25_percent_on_joints_1_to_3_and_100_percent_on_4_to_6():
     rec = synthetic(2, sigma_move=0.3, sigma_still=0.3)
     det = MOBFrictionDetector(MOBConfig(policy="paper", split_standstill=False))
-    det.fit([rec])
+    fit_mob(det, [rec])
     e, _ = _free_error(det, rec)
     expected = np.abs(e).max(axis=0) * np.array([0.25, 0.25, 0.25, 1.0, 1.0, 1.0])
     np.testing.assert_allclose(det.state.thresholds_nm[0], expected, rtol=1e-9)
@@ -114,7 +115,7 @@ def test_paper_policy_is_25_percent_on_joints_1_to_3_and_100_percent_on_4_to_6()
 def test_standstill_gets_its_own_thresholds_when_noisier():
     rec = synthetic(3, sigma_move=0.3, sigma_still=1.5)
     det = MOBFrictionDetector(MOBConfig(policy="paper"))
-    det.fit([rec])
+    fit_mob(det, [rec])
     e, still = _free_error(det, rec)
     for j in range(6):
         fraction = det.cfg.paper_fraction[j]
@@ -126,7 +127,7 @@ def test_standstill_gets_its_own_thresholds_when_noisier():
 
 def test_score_exceeds_099_exactly_where_a_joint_exceeds_its_threshold():
     det = MOBFrictionDetector(MOBConfig(policy="paper"))
-    det.fit([synthetic(4, sigma_still=1.0)])
+    fit_mob(det, [synthetic(4, sigma_still=1.0)])
     test = synthetic(5, sigma_still=1.0, events=10)
     p = det.score(test)
     assert p.dtype == np.float32 and p.shape == (len(test),)
@@ -143,7 +144,7 @@ def test_score_exceeds_099_exactly_where_a_joint_exceeds_its_threshold():
 
 def test_score_is_zero_at_every_segment_start():
     det = MOBFrictionDetector(MOBConfig(policy="paper"))
-    det.fit([synthetic(4)])
+    fit_mob(det, [synthetic(4)])
     rec = synthetic(6, events=5, amplitude=30)
     rec.segment_start[[3000, 9000]] = True
     rec.tau_mob[[3000, 9000]] += 100.0
@@ -165,7 +166,7 @@ def test_probability_from_ratio_is_monotone_and_exact_at_threshold(ratios):
 def test_ksigma_chooses_k_for_best_event_f1_and_generalizes():
     train = synthetic(7, sigma_move=0.5, sigma_still=0.5, events=20, amplitude=5.0)
     det = MOBFrictionDetector(MOBConfig(policy="ksigma", onset_tolerance_ms=0, split_standstill=False))
-    summary = det.fit([train])
+    summary = fit_mob(det, [train])
     table = summary["k_search"]
     best = max(row["event_f1"] for row in table)
     assert det.state.k in [row["k"] for row in table if row["event_f1"] == best]
@@ -179,7 +180,7 @@ def test_ksigma_chooses_k_for_best_event_f1_and_generalizes():
 
 def test_ksigma_without_collisions_takes_the_smallest_k_without_false_alarms(free_rec):
     det = MOBFrictionDetector(MOBConfig(policy="ksigma"))
-    summary = det.fit([free_rec])
+    summary = fit_mob(det, [free_rec])
     rows = {row["k"]: row for row in summary["k_search"]}
     assert rows[det.state.k]["false_positives"] == 0
     smaller = [k for k in rows if k < det.state.k]
@@ -188,7 +189,7 @@ def test_ksigma_without_collisions_takes_the_smallest_k_without_false_alarms(fre
 
 def test_save_and_load_round_trip(tmp_path, free_rec):
     det = MOBFrictionDetector(MOBConfig(policy="ksigma", rest_level="fitted"))
-    det.fit([free_rec])
+    fit_mob(det, [free_rec])
     det.save(tmp_path / "mob")
     state = json.loads((tmp_path / "mob" / STATE_FILE).read_text())
     assert set(state["thresholds_nm"]) == {"motion", "standstill"} and len(state["friction"]["tau_c"]) == 6
@@ -200,7 +201,7 @@ def test_save_and_load_round_trip(tmp_path, free_rec):
 
 def test_damaged_state_is_refused(tmp_path, free_rec):
     det = MOBFrictionDetector()
-    det.fit([free_rec])
+    fit_mob(det, [free_rec])
     folder = det.save(tmp_path / "mob")
     (folder / STATE_FILE).write_text("{not json")
     with pytest.raises(DetectorError, match="not JSON"):
@@ -220,12 +221,12 @@ def test_bad_use_is_refused(free_rec):
     with pytest.raises(DetectorError, match="not fitted"):
         MOBFrictionDetector().score(free_rec)
     with pytest.raises(DetectorError, match="unknown fit options"):
-        MOBFrictionDetector().fit([free_rec], epochs=3)
+        fit_mob(MOBFrictionDetector(), [free_rec], epochs=3)
     with pytest.raises(DetectorError, match="at least one recording"):
-        MOBFrictionDetector().fit([])
+        fit_mob(MOBFrictionDetector(), [])
     labelled = free_rec.slice(0, 400)
     labelled.collision[:] = True
     with pytest.raises(DetectorError, match="too little free motion"):
-        MOBFrictionDetector().fit([labelled])
+        fit_mob(MOBFrictionDetector(), [labelled])
     with pytest.raises(DetectorError, match="invalid MOB config"):
         MOBFrictionDetector.load_state(".", {"policy": "magic"})

@@ -4,7 +4,6 @@ import torch
 from train_fixtures import synthetic_recording
 
 from pipelines.features import input_features
-from pipelines.models.nn import WindowRows
 from pipelines.train import (
     TensorBatches,
     TrainConfigError,
@@ -14,7 +13,6 @@ from pipelines.train import (
     resolve_config,
     split_by_time,
 )
-from pipelines.train.data import storage_users_countable
 
 
 def test_split_by_time_is_a_segment_break():
@@ -97,22 +95,6 @@ def test_a_batch_saved_by_autograd_is_never_overwritten():
         next(batches)
     loss.backward()
     assert torch.equal(weight.grad[1:], _expected_batches(data, 100, 2)[0][:, 1:].sum(0))
-
-
-def test_shuffled_batches_as_window_rows_name_the_same_windows():
-    data = _numbered()
-    tensors = [(x.clone(), y) for x, y in TensorBatches(data, 128, shuffle=True, seed=4)]
-    rows = list(TensorBatches(data, 128, shuffle=True, seed=4, rows=True))
-    assert len(rows) == len(tensors) and all(isinstance(r, WindowRows) for r, _ in rows)
-    gathered = [r.windows() for r, _ in rows]  # all held at once: none may overwrite another
-    for (r, y), windows, (x, want_y) in zip(rows, gathered, tensors, strict=True):
-        assert r.source is data.windows and torch.equal(windows, x) and torch.equal(y, want_y)
-
-
-def test_gather_buffers_are_reused_once_released():
-    assert storage_users_countable()  # else every batch is a fresh tensor (slower, same values)
-    addresses = {x.data_ptr() for x, _ in TensorBatches(_numbered(), 100, shuffle=True, seed=0)}
-    assert len(addresses) <= 2  # the loop variable holds the previous batch while the next is drawn
 
 
 def test_single_class_or_empty_training_data_is_refused():

@@ -7,8 +7,7 @@ import torch
 from train_fixtures import synthetic_recording
 
 from pipelines.models import MNNDetector, load_detector
-from pipelines.models.nn import MNN
-from pipelines.train import TRAIN_CONFIG_FILE, TrainConfigError, train_detector
+from pipelines.train import TRAIN_CONFIG_FILE, TrainConfigError, fit_neural, train_detector
 
 FAST = {"batch_size": 64, "num_threads": 1}
 
@@ -50,16 +49,6 @@ def test_same_seed_same_weight_bits(separable_recording, tmp_path):
     assert not torch.are_deterministic_algorithms_enabled()  # the run's flag is restored afterwards
 
 
-def test_the_mnn_trains_on_window_rows_to_the_same_bits(separable_recording, monkeypatch):
-    """Its batches come as rows read in place by the chain kernel; gathered first, the model is the same."""
-    in_place = train_detector("mnn", "ver4", [separable_recording], None, max_epochs=2, seed=3, **FAST)
-    monkeypatch.setattr(MNN, "takes_window_rows", False)
-    gathered = train_detector("mnn", "ver4", [separable_recording], None, max_epochs=2, seed=3, **FAST)
-    for (name, a), b in zip(in_place.network.state_dict().items(), gathered.network.state_dict().values(),
-                            strict=True):
-        assert torch.equal(a, b), name
-
-
 @pytest.mark.parametrize("kind", ["fc", "cnn1d"])
 def test_other_networks_train(kind, separable_recording):
     det = train_detector(kind, "ver2", [separable_recording], None, max_epochs=2, seed=0, **FAST)
@@ -70,7 +59,7 @@ def test_other_networks_train(kind, separable_recording):
 
 def test_fit_without_validation_monitors_train_loss(separable_recording):
     det = MNNDetector("ver3", seed=1)
-    summary = det.fit([separable_recording], max_epochs=1, val_fraction=0.0, **FAST)
+    summary = fit_neural(det, [separable_recording], max_epochs=1, val_fraction=0.0, **FAST)
     assert summary["monitor"] == "train_loss" and summary["val_windows"] == 0
     assert det.scaler is not None and summary["best_checkpoint"] is None
 
@@ -79,7 +68,7 @@ def test_warm_start_keeps_weights_and_scaler(separable_recording):
     det = train_detector("mnn", "ver4", [separable_recording], None, max_epochs=1, seed=0, **FAST)
     scaler = det.scaler
     before = det.network.modules_net[0].weight.detach().clone()
-    det.fit([separable_recording], max_epochs=1, lr=1e-6, warm_start=True, **FAST)
+    fit_neural(det, [separable_recording], max_epochs=1, lr=1e-6, warm_start=True, **FAST)
     assert det.scaler is scaler
     assert (det.network.modules_net[0].weight - before).abs().max() < 1e-3
 

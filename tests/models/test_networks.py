@@ -2,7 +2,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from pipelines.models.nn import CNN1D, FC, MNN, NaiveMNN, WindowRows, build_network, count_parameters
+from pipelines.models.networks import CNN1D, FC, MNN, NaiveMNN, build_network, count_parameters
 
 
 @pytest.mark.parametrize(("version_features", "expected"), [(1, 4505), (2, 4955), (4, 5855)])
@@ -106,23 +106,3 @@ def test_cnn1d_banded_training_path_is_conv1d_batchnorm():
         torch.testing.assert_close(a.grad, b.grad, rtol=1e-9, atol=1e-11, msg=name)
     for (name, a), b in zip(fast.named_buffers(), ref.buffers(), strict=True):
         torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12, msg=name)
-
-
-def test_window_rows_are_checked_and_gather_their_windows():
-    source = torch.rand(50, 6, 20)
-    rows = torch.tensor([49, 0, 7, 7])
-    assert len(WindowRows(source, rows)) == 4
-    assert torch.equal(WindowRows(source, rows).windows(), source[rows])
-    buffer = torch.empty(5, 120)
-    assert torch.equal(WindowRows(source, rows, lambda: buffer).windows(), source[rows])
-    assert torch.equal(buffer[:4].view(4, 6, 20), source[rows])  # gathered into the given buffer
-    with pytest.raises(IndexError, match=r"rows must lie in \[0, 50\), got 0 … 50"):
-        WindowRows(source, torch.tensor([0, 50]))
-    with pytest.raises(IndexError, match="got -1"):
-        WindowRows(source, torch.tensor([-1, 3]))
-    with pytest.raises(ValueError, match="int64 rows"):
-        WindowRows(source, rows.int())
-    with pytest.raises(ValueError, match="rows on meta, windows on cpu"):
-        WindowRows(source, torch.zeros(2, dtype=torch.long, device="meta"))
-    with pytest.raises(ValueError, match="windows must be"):
-        MNN(4)(WindowRows(torch.rand(50, 6, 15), rows))

@@ -1,8 +1,7 @@
 """The learned detectors' networks: MNN, FC and 1D-CNN (reference/003 §II-B, §III-A; DESIGN §3.3).
 
 All take windows float32 [batch, 6 joints, 5 steps × F] and return 2 logits [batch, 2]
-(index 1 = collision; p(collision) = softmax[:, 1]). The MNN also takes a `WindowRows` batch (rows
-of a window tensor, which its training kernel reads in place: `takes_window_rows`).
+(index 1 = collision; p(collision) = softmax[:, 1]).
 
 - MNN: six joint modules, each 3 hidden layers of 15 (Linear → BatchNorm → ReLU) and a scalar
   output (Linear → BatchNorm), concatenated into a network of 1 or 2 hidden layers of 15 (default 2,
@@ -14,13 +13,11 @@ of a window tensor, which its training kernel reads in place: `takes_window_rows
 - CNN1D: four kernel-3 convolutions along the 5 time steps (channels = joints × features), then
   one linear layer to the logits. In training each convolution runs as one matmul with its banded
   (Toeplitz) weight on time-major activations, and BatchNorm on the [batch·5, channels] view:
-  the same parameters and the same function as Conv1d → BatchNorm1d, ~2.2x faster on CPU, where
+  the same parameters and the same function as Conv1d → BatchNorm1d, faster on CPU, where
   Conv1d and BatchNorm1d over a length-5 axis are slow. Evaluation (and the ONNX export) uses the
   Conv1d layers.
-In training (float32 on the CPU) the MNN runs as one C kernel call per direction (`_ChainNative`,
-chain.c), and other Linear → BatchNorm layers run their BatchNorm and dL/dW in the C kernels of
-batchnorm.c; both fall back to `_LinearBatchNormTrain`, the torch reference of the same function,
-where the kernels are unavailable or disabled (`pipelines.models.native`).
+Training is plain PyTorch on every CPU: a Linear → BatchNorm (→ ReLU) layer trains through
+`_LinearBatchNormTrain`, a torch autograd function of bmm and elementwise ops.
 `NaiveMNN` (six nn.Sequential in a Python loop) exists only as the reference for tests and the
 training benchmark.
 """
@@ -28,14 +25,11 @@ training benchmark.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from typing import Any
 
 import torch
 import torch.nn.functional as F
 from torch import nn
-
-from pipelines.models import native
 
 N_JOINTS = 6
 HIDDEN = 15
@@ -51,7 +45,7 @@ def uniform_(tensor: torch.Tensor, bound: float, generator: torch.Generator | No
 
 
 class _LinearBatchNormTrain(torch.autograd.Function):
-    """Training step of J parallel Linear → BatchNorm (→ ReLU) layers, written for CPU throughput.
+    """Training step of J parallel Linear → BatchNorm layers, written for CPU throughput.
 
     z = W h per joint (bmm), batch statistics per channel (two-pass variance), y = γ x̂ + β.
     The Linear bias is omitted: the batch mean cancels it exactly (its gradient is zero); the
@@ -60,7 +54,7 @@ class _LinearBatchNormTrain(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx: Any, h: torch.Tensor, weight: torch.Tensor, gamma: torch.Tensor, beta: torch.Tensor,
-                relu: bool, eps: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                eps: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         joints, _, batch = h.shape
         z = torch.bmm(weight, h).view(-1, batch)
         mean = z.sum(1).div_(batch)
@@ -69,21 +63,16 @@ class _LinearBatchNormTrain(torch.autograd.Function):
         rstd = torch.rsqrt(var + eps)
         xhat.mul_(rstd[:, None])
         y = torch.mul(xhat, gamma[:, None]).add_(beta[:, None])
-        if relu:
-            y.clamp_min_(0)
-        ctx.save_for_backward(h, weight, xhat, y, rstd, gamma)
-        ctx.relu = relu
+        ctx.save_for_backward(h, weight, xhat, rstd, gamma)
         ctx.mark_non_differentiable(mean, var)
         return y.view(joints, -1, batch), mean, var
 
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx: Any, grad_y: torch.Tensor, _mean: Any, _var: Any) -> tuple[Any, ...]:
-        h, weight, xhat, y, rstd, gamma = ctx.saved_tensors
+        h, weight, xhat, rstd, gamma = ctx.saved_tensors
         joints, _, batch = h.shape
         g = grad_y.reshape(-1, batch)
-        if ctx.relu:
-            g = torch.ops.aten.threshold_backward(g, y, 0.0)
         d_beta = g.sum(1)
         d_gamma = torch.mul(g, xhat).sum(1)
         k = gamma * rstd
@@ -91,68 +80,7 @@ class _LinearBatchNormTrain(torch.autograd.Function):
         dz = dz.view(joints, -1, batch)
         d_w = torch.bmm(dz, h.transpose(1, 2)) if ctx.needs_input_grad[1] else None
         d_h = torch.bmm(weight.transpose(1, 2), dz) if ctx.needs_input_grad[0] else None
-        return d_h, d_w, d_gamma, d_beta, None, None
-
-
-class _LinearBatchNormNative(torch.autograd.Function):
-    """The same step as `_LinearBatchNormTrain`, with BatchNorm and dL/dW in the C kernels of `native`.
-
-    Forward: z = W h (bmm), then one kernel call (normalize, γ, β, ReLU, running statistics: the
-    latter as JointLinearBN.forward does on the torch path). Backward: one kernel call for dL/dz,
-    dL/dW, dL/dγ, dL/dβ, and one bmm for dL/dh. The Linear bias gets no gradient (BatchNorm cancels it).
-    """
-
-    @staticmethod
-    def forward(ctx: Any, h: torch.Tensor, weight: torch.Tensor, gamma: torch.Tensor, beta: torch.Tensor,
-                layer: JointLinearBN, library: Any) -> torch.Tensor:
-        joints, _, batch = h.shape
-        z = torch.bmm(weight, h).view(-1, batch)
-        y, mean, _var, rstd = native.bn_forward(library, z, gamma, beta, layer.bias.detach(), layer.relu, layer.eps,
-                                                layer.momentum, layer.running_mean, layer.running_var)
-        ctx.save_for_backward(h, weight, z, y, mean, rstd, gamma)
-        ctx.library, ctx.relu = library, layer.relu
-        return y.view(joints, -1, batch)
-
-    @staticmethod
-    @torch.autograd.function.once_differentiable
-    def backward(ctx: Any, grad_y: torch.Tensor) -> tuple[Any, ...]:
-        h, weight, z, y, mean, rstd, gamma = ctx.saved_tensors
-        grad = grad_y.reshape(z.shape).contiguous()
-        dz, d_w, d_gamma, d_beta = native.lbn_backward(ctx.library, h, z, y, mean, rstd, gamma, grad, ctx.relu)
-        d_h = None
-        if ctx.needs_input_grad[0]:
-            d_h = torch.bmm(weight.transpose(1, 2), dz.view(h.shape[0], -1, h.shape[2]))
-        return d_h, d_w, d_gamma, d_beta, None, None
-
-
-class _ChainNative(torch.autograd.Function):
-    """A whole chain of `JointLinearBN` layers and a `BatchedLinear` head (the MNN) in training mode,
-    in one kernel call per direction (`native.chain_forward` / `chain_backward`, chain.c).
-
-    The same function as the layers one by one; the Linear biases before BatchNorm get no gradient.
-    The kernels read the parameters and running statistics through `plan`; the parameter tensors
-    are passed as well so that autograd knows what the gradients are for, and saved so that an
-    in-place change to one between forward and backward is an error, not a wrong gradient.
-    """
-
-    @staticmethod
-    def forward(ctx: Any, x: torch.Tensor, rows: torch.Tensor | None, library: Any, workspace: native.ChainWorkspace,
-                plan: native.ChainPlan, *params: torch.Tensor) -> torch.Tensor:
-        logits, ctx.step = native.chain_forward(library, workspace, plan, x, rows)
-        ctx.save_for_backward(*params)
-        return logits
-
-    @staticmethod
-    @torch.autograd.function.once_differentiable
-    def backward(ctx: Any, grad_logits: torch.Tensor) -> tuple[Any, ...]:
-        step = ctx.step
-        if step.from_workspace and step.lease is None:
-            raise RuntimeError("backward twice through one MNN training step is not supported: its saved "
-                               "activations were handed back to the workspace after the first")
-        ctx.saved_tensors  # noqa: B018 (raises if a parameter was modified in place since the forward)
-        grads = native.chain_backward(step, grad_logits)
-        step.lease = None  # the saved activations may be reused by the next forward
-        return (None, None, None, None, None, *grads)
+        return d_h, d_w, d_gamma, d_beta, None
 
 
 class BatchedLinear(nn.Module):
@@ -202,17 +130,12 @@ class JointLinearBN(BatchedLinear):
         batch = h.shape[-1]
         if batch < 2:
             raise ValueError("BatchNorm needs at least 2 windows per training batch")
-        library = native.kernels()
-        if library is not None and h.dtype == torch.float32 and h.device.type == "cpu":
-            self.num_batches_tracked += 1
-            return _LinearBatchNormNative.apply(h, self.weight, self.bn_weight, self.bn_bias, self, library)
-        y, mean, var = _LinearBatchNormTrain.apply(h, self.weight, self.bn_weight, self.bn_bias, self.relu,
-                                                   self.eps)
+        y, mean, var = _LinearBatchNormTrain.apply(h, self.weight, self.bn_weight, self.bn_bias, self.eps)
         with torch.no_grad():
             self.running_mean.lerp_(mean + self.bias.reshape(-1), self.momentum)
             self.running_var.lerp_(var * (batch / (batch - 1)), self.momentum)
             self.num_batches_tracked += 1
-        return y
+        return torch.relu(y) if self.relu else y
 
     def folded(self, input_affine: Affine | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Return eval-mode weights [J, out, in] and bias [J, out] with BatchNorm (and the affine) folded."""
@@ -239,48 +162,9 @@ class JointLinearBN(BatchedLinear):
         norm.num_batches_tracked.copy_(self.num_batches_tracked)
 
 
-def _cpu_float32(t: torch.Tensor) -> bool:
-    return t.dtype == torch.float32 and t.device.type == "cpu"
-
-
 def _check_windows(x: torch.Tensor, width: int) -> None:
     if x.dim() != 3 or x.shape[1] != N_JOINTS or x.shape[2] != width:
         raise ValueError(f"windows must be [batch, {N_JOINTS}, {width}], got {tuple(x.shape)}")
-
-
-class WindowRows:
-    """A batch of windows named by their rows in a window tensor: source[rows], not yet gathered.
-
-    The MNN's training kernel reads the rows where they lie, with no copy of the batch (at batch
-    4096 the gather took ~15 % of a training step); everything else calls `windows()`. `buffer`, if
-    given, returns where `windows()` gathers to: a float32 tensor of at least [batch, 6 · 5F] that
-    nothing else uses (called only when the batch is gathered).
-    """
-
-    __slots__ = ("source", "rows", "buffer")
-
-    def __init__(self, source: torch.Tensor, rows: torch.Tensor,
-                 buffer: Callable[[], torch.Tensor] | None = None) -> None:
-        if source.dim() != 3 or rows.dim() != 1 or rows.dtype != torch.int64 or not rows.is_contiguous():
-            raise ValueError(f"WindowRows takes windows [m, {N_JOINTS}, 5F] and contiguous int64 rows [batch], got "
-                             f"{tuple(source.shape)} and {rows.dtype} {tuple(rows.shape)}")
-        if rows.device != source.device:
-            raise ValueError(f"WindowRows: rows on {rows.device}, windows on {source.device}")
-        if len(rows):
-            low, high = (int(v) for v in torch.aminmax(rows))
-            if low < 0 or high >= len(source):
-                raise IndexError(f"WindowRows: rows must lie in [0, {len(source)}), got {low} … {high}")
-        self.source, self.rows, self.buffer = source, rows, buffer
-
-    def __len__(self) -> int:
-        return len(self.rows)
-
-    def windows(self) -> torch.Tensor:
-        """Return the batch gathered: source[rows], [batch, 6, 5F]."""
-        if self.buffer is None:
-            return self.source.index_select(0, self.rows)
-        out = self.buffer()[:len(self.rows)].view(-1, *self.source.shape[1:])
-        return torch.index_select(self.source, 0, self.rows, out=out)
 
 
 class ConcatNetwork(nn.Module):
@@ -306,9 +190,6 @@ class ConcatNetwork(nn.Module):
 class MNN(nn.Module):
     """Modularized neural network: six joint modules as one batched op, then the concatenate network."""
 
-    #: forward takes `WindowRows` (the training data hands it batches that way).
-    takes_window_rows = True
-
     def __init__(self, n_features: int, concat_layers: int = 2, hidden: int = HIDDEN,
                  module_layers: int = 3, generator: torch.Generator | None = None) -> None:
         super().__init__()
@@ -320,41 +201,10 @@ class MNN(nn.Module):
         self.modules_net = nn.ModuleList(layers)
         self.concat = ConcatNetwork(N_JOINTS, concat_layers, hidden, generator)
 
-    def forward(self, x: torch.Tensor | WindowRows) -> torch.Tensor:
-        """Return logits [batch, 2] for windows [batch, 6, 5F], or for the batch `WindowRows` names."""
-        named = x if isinstance(x, WindowRows) else None
-        windows = x.source if named is not None else x
-        _check_windows(windows, self.width)
-        if self.training:
-            logits = self._forward_chain(windows, None if named is None else named.rows)
-            if logits is not None:
-                return logits
-        if named is not None:
-            windows = named.windows()
-        return self.forward_feature_major(windows.permute(1, 2, 0))  # [6, 5F, batch] view, no copy
-
-    def chain_modules(self) -> list[nn.Module]:
-        """Return the chain the training kernel runs, in order: the joint layers and the concatenate
-        network's hidden layers (`JointLinearBN`), then the logits layer (`BatchedLinear`)."""
-        return [*self.modules_net, *self.concat.hidden, self.concat.logits]
-
-    def _forward_chain(self, x: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor | None:
-        """Training forward as one kernel call (`_ChainNative`) on x, or on x[rows] read in place;
-        None where the kernels do not apply."""
-        library = native.kernels()
-        batch = x.shape[0] if rows is None else rows.shape[0]  # WindowRows keeps rows on x's device
-        if library is None or batch < 2 or x.requires_grad or not _cpu_float32(x):
-            return None
-        modules = self.chain_modules()
-        if not all(layer.training for layer in modules[:-1]):  # e.g. fine-tuning with frozen joint modules
-            return None
-        workspace = self.__dict__.get("_chain_workspace")
-        if workspace is None:
-            workspace = self._chain_workspace = native.ChainWorkspace()
-        plan = workspace.plan(library, modules)
-        if plan is None:
-            return None
-        return _ChainNative.apply(x, rows, library, workspace, plan, *plan.params)
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Return logits [batch, 2] for windows [batch, 6, 5F]."""
+        _check_windows(x, self.width)
+        return self.forward_feature_major(x.permute(1, 2, 0))  # [6, 5F, batch] view, no copy
 
     def forward_feature_major(self, h: torch.Tensor, input_affine: Affine | None = None) -> torch.Tensor:
         """Return logits [batch, 2] for windows laid out [6, 5F, batch] (the fast scoring layout)."""
