@@ -16,12 +16,13 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/python -m fleet.demo
 
-test: $(STAMP)
+test: lint
 	$(BIN)/python -m fleet.version_info
 	$(BIN)/python -m pytest
 
 lint: $(STAMP)
 	$(BIN)/ruff check fleet pipelines registry tests benchmarks
+	$(BIN)/lint-imports
 	$(BIN)/mypy
 
 bench: $(STAMP)

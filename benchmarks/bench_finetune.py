@@ -1,7 +1,7 @@
 """Fine-tune job wall time: a 1-hour 1 kHz target upload on disk → gated, exported ONNX (budget ≤ 120 s).
 
-Uses the twin fleet of deploy/fleet_transfer.toml (simulate it first:
-`fleet sim fleet --config deploy/fleet_transfer.toml --out data/transfer --workers 2`) and a
+Uses the twin fleet of pipelines/sim/fleets/transfer.toml (simulate it first:
+`fleet sim fleet --config pipelines/sim/fleets/transfer.toml --out data/transfer --workers 2`) and a
 baseline directory (`fleet train ... --out runs/baseline_2src`). Prints the job's wall time with
 the time to merely read the same recordings measured in this process, and the gate verdict.
 

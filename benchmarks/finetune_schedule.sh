@@ -1,7 +1,7 @@
 #!/bin/bash
 # Fine-tuning schedule check (docs/experiments/finetune-schedule.md): the production job at r_col 2.5 %
 # with three schedules x two seeds, each model then scored on the target unit's test recordings.
-# Run from the repository root with data/transfer (fleet sim fleet --config deploy/fleet_transfer.toml)
+# Run from the repository root with data/transfer (fleet sim fleet --config pipelines/sim/fleets/transfer.toml)
 # and the transfer experiment's all-sources baseline in runs/transfer/models; then
 #   .venv/bin/python benchmarks/finetune_schedule_table.py
 set -e

@@ -27,6 +27,7 @@ from registry.api import Registry
 from registry.manifest import load_manifest_extra
 
 DEPLOY = Path(__file__).resolve().parent.parent / "deploy"
+FLEETS = Path(__file__).resolve().parent.parent / "pipelines" / "sim" / "fleets"
 console = Console()
 
 
@@ -39,7 +40,7 @@ def simulate(root: Path) -> Path:
     """Simulate the demo fleet (skipped when its manifest is already there)."""
     data = root / "fleet"
     if not (data / "manifest.json").exists():
-        run_fleet(load_fleet_config(DEPLOY / "fleet_demo.toml"), data, workers=2,
+        run_fleet(load_fleet_config(FLEETS / "demo.toml"), data, workers=2,
                   on_done=lambda e: console.print(f"  simulated {e['path']}: {e['duration_s']:.0f} s, "
                                                   f"{e['collision_events']} collisions", highlight=False))
     return data

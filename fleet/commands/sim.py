@@ -97,7 +97,7 @@ def unit_cmd(
 
 @sim_app.command("fleet")
 def fleet_cmd(
-    config: Path = typer.Option(..., "--config", help="fleet TOML (see deploy/fleet_small.toml)"),
+    config: Path = typer.Option(..., "--config", help="fleet TOML (see pipelines/sim/fleets/small.toml)"),
     out: Path = typer.Option(..., "--out", help="output folder for recordings and manifest.json"),
     workers: int = typer.Option(1, "--workers", min=1, help="simulation processes to run at once"),
 ) -> None:

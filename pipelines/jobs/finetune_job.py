@@ -26,6 +26,7 @@ from pipelines.export import OnnxArtifactError, export_detector, load_onnx_detec
 from pipelines.models.base import load_detector
 from pipelines.models.neural import NeuralDetector
 from pipelines.train.finetune import FINETUNE_DEFAULTS, finetune_network
+from pipelines.train.fit import training_software
 from pipelines.train.mixture import (
     MixtureError,
     TimeSplit,
@@ -379,7 +380,8 @@ def manifest_extra(result: FinetuneResult, spec: FinetuneJobSpec, parent: tuple[
                                                          "holdout_minutes": spec.holdout_minutes,
                                                          "source_free_ratio": spec.source_free_ratio,
                                                          "batch_size": spec.batch_size}},
-        "description": f"fine-tuned from {spec.baseline} on {len(spec.target)} target recording(s)"}
+        "description": f"fine-tuned from {spec.baseline} on {len(spec.target)} target recording(s)",
+        "software": training_software()}
     if parent is not None:
         extra["parent"] = {"name": parent[0], "version": parent[1]}
     return extra

@@ -10,7 +10,7 @@ from pipelines.train.data import (
     fit_scaler,
     split_by_time,
 )
-from pipelines.train.fit import TRAIN_CONFIG_FILE, fit_neural, train_detector, training_context
+from pipelines.train.fit import TRAIN_CONFIG_FILE, fit_neural, train_detector, training_context, training_software
 from pipelines.train.module import ClassifierModule
 
 __all__ = [
@@ -30,4 +30,5 @@ __all__ = [
     "split_by_time",
     "train_detector",
     "training_context",
+    "training_software",
 ]

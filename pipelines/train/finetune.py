@@ -20,7 +20,7 @@ from torch import nn
 from pipelines.models.neural import NeuralDetector
 from pipelines.train.config import TrainConfig, resolve_config
 from pipelines.train.data import TensorBatches, WindowSet
-from pipelines.train.fit import _load_best, _trainer, training_context
+from pipelines.train.fit import _load_best, _trainer, training_context, training_software
 from pipelines.train.module import ClassifierModule
 
 #: Fine-tuning defaults (the job's): 20 epochs of batch 2048 on 2 threads, Adam 8e-4 with cosine decay.
@@ -94,6 +94,6 @@ def finetune_network(baseline: NeuralDetector, mixture: WindowSet, out_dir: str 
     summary = {"config": config.model_dump(mode="json"), "freeze_modules": freeze_modules,
                "epochs_run": trainer.current_epoch, "windows": len(mixture),
                "collision_windows": int(mixture.labels.sum()), "curves": "logs/metrics.csv",
-               "epoch_probe": callback.rows if callback else []}
+               "epoch_probe": callback.rows if callback else [], "software": training_software()}
     detector.training_config = {"finetune": summary, "baseline": baseline.training_config}
     return detector, summary

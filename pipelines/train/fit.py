@@ -175,12 +175,22 @@ def train_detector(detector: str = "mnn", input_version: str = "ver4",
     return model
 
 
+def training_software() -> dict[str, str]:
+    """Return the versions of what trains and exports a model: python, numpy, torch, lightning, onnx, onnxruntime."""
+    import numpy
+    import onnx
+    import onnxruntime
+
+    return {"python": sys.version.split()[0], "numpy": numpy.__version__, "torch": torch.__version__,
+            "lightning": lightning.__version__, "onnx": onnx.__version__, "onnxruntime": onnxruntime.__version__,
+            "platform": platform.platform()}
+
+
 def _resolved(model: Detector, detector: str, input_version: str,
               recs: Sequence[Recording]) -> dict[str, Any]:
     data = [{"serial": r.header.serial, "scenario": r.header.scenario, "tool_mass_kg": r.header.tool_mass_kg,
              "rate_hz": r.header.rate_hz, "samples": len(r), "content_sha256": content_hash(r)} for r in recs]
-    versions = {"python": sys.version.split()[0], "torch": torch.__version__,
-                "lightning": lightning.__version__, "platform": platform.platform()}
+    versions = training_software()
     neural = isinstance(model, NeuralDetector)
     return {"detector": detector, "input_version": input_version if neural else None,
             "config": model.config(), "data": data, "versions": versions}

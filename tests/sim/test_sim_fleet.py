@@ -54,7 +54,7 @@ def _minutes(jobs, **match) -> float:
 
 
 def test_paper_layout_is_tables_one_and_two() -> None:
-    jobs = plan_fleet(load_fleet_config(REPO / "deploy/fleet_paper.toml"))
+    jobs = plan_fleet(load_fleet_config(REPO / "pipelines/sim/fleets/paper.toml"))
     for tool in (0.0, 2.0, 5.0):
         assert _minutes(jobs, role="source", split="train", scenario="free_motion", tool_kg=tool) == 240
         assert _minutes(jobs, role="source", split="train", scenario="collision_session", tool_kg=tool) == 140
@@ -68,7 +68,7 @@ def test_paper_layout_is_tables_one_and_two() -> None:
 
 
 def test_small_fleet_is_the_paper_layout_scaled() -> None:
-    small, paper = (load_fleet_config(REPO / f"deploy/fleet_{n}.toml") for n in ("small", "paper"))
+    small, paper = (load_fleet_config(REPO / f"pipelines/sim/fleets/{n}.toml") for n in ("small", "paper"))
     small_jobs, paper_jobs = plan_fleet(small), plan_fleet(paper)
     assert {u.role for u in small.units} == {"source", "target"} and len(small.units) == 3
     ratio = sum(j.session.duration_s for j in small_jobs) / sum(j.session.duration_s for j in paper_jobs)
