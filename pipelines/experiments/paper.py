@@ -4,7 +4,7 @@ Transcribed from the text of the paper's Tables I–X and the text around Figs. 
 the paper's (an average of three independently trained models where the paper says so); a value
 the text does not give is None, never a guess. Rows are written below in the paper's own column
 order as ``tool | method | DF | DD (ms) | FPn`` so they can be checked line by line against the
-source (tests/experiments/test_paper.py does that against the reference text when it is present).
+source (tests/experiments/test_experiment_paper.py does that against the reference text when it is present).
 
 FPn in the paper is a *count*: per tool over 15 min of free motion, in the Total row over 60 min.
 ``DetectionRow.fpn_per_hour`` turns it into the per-hour figure this project reports.

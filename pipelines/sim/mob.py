@@ -2,7 +2,7 @@
 
 Numerically the same observer as `pipelines.dynamics.observer` (same discretization, same nominal
 model, same restart rule at segment starts; agreement to floating-point summation order, checked
-in tests/sim/test_mob.py). Because τ_MOB never feeds back into the controller, computing it after
+in tests/dynamics/test_observer.py). Because τ_MOB never feeds back into the controller, computing it after
 the loop gives the samples the unit computes online. Per sample it costs one crba, one Coriolis
 matrix and one gravity evaluation; the products p = M q̇, β = g − Cᵀ q̇ and the recursion run
 compiled, without per-sample numpy temporaries.
