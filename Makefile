@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/python -m fleet.demo
 
-test: $(STAMP)
+test: lint
 	$(BIN)/python -m fleet.version_info
 	$(BIN)/python -m pytest
 
@@ -26,6 +26,7 @@ browser-deps:
 
 lint: $(STAMP)
 	$(BIN)/ruff check fleet pipelines registry tests benchmarks
+	$(BIN)/lint-imports
 	$(BIN)/mypy
 
 bench: $(STAMP)
