@@ -33,7 +33,15 @@ SIGNAL_DTYPE = np.float32
 
 
 class RecordingError(ValueError):
-    """A recording file that is missing, damaged or does not follow the recording contract."""
+    """A recording file that is missing, damaged or does not follow the recording contract.
+
+    `code` names the class of problem for callers that answer with it (an upload's rejection):
+    'bad_schema' (unreadable file, header or columns), 'non_finite', 'time_not_monotonic', 'too_short'.
+    """
+
+    def __init__(self, message: str, code: str = "bad_schema") -> None:
+        super().__init__(message)
+        self.code = code
 
 
 class RecordingHeader(BaseModel):
@@ -206,7 +214,7 @@ def validate_arrays(recording: Recording, where: str = "recording") -> None:
     """Check shapes, finiteness and time order; raise RecordingError with the first problem found."""
     n = len(recording.t)
     if n < 2:
-        raise RecordingError(f"{where}: too short ({n} samples)")
+        raise RecordingError(f"{where}: too short ({n} samples)", code="too_short")
     for s in SIGNALS:
         arr = recording.signals.get(s)
         if arr is None or np.shape(arr) != (n, N_JOINTS):
@@ -215,14 +223,16 @@ def validate_arrays(recording: Recording, where: str = "recording") -> None:
         bad = ~np.isfinite(arr)
         if bad.any():
             row, joint = np.argwhere(bad)[0]
-            raise RecordingError(f"{where}: {s}_{joint} is NaN/inf at sample {row} (t={recording.t[row]:.4f} s)")
+            raise RecordingError(f"{where}: {s}_{joint} is NaN/inf at sample {row} (t={recording.t[row]:.4f} s)",
+                                 code="non_finite")
     if not np.all(np.isfinite(recording.t)):
-        raise RecordingError(f"{where}: time column t has NaN/inf")
+        raise RecordingError(f"{where}: time column t has NaN/inf at sample "
+                             f"{int(np.argmax(~np.isfinite(recording.t)))}", code="non_finite")
     steps = np.diff(recording.t)
     if np.any(steps <= 0):
         k = int(np.argmax(steps <= 0)) + 1
         raise RecordingError(f"{where}: time is not strictly increasing at sample {k} "
-                             f"(t={recording.t[k - 1]:.6f} then {recording.t[k]:.6f} s)")
+                             f"(t={recording.t[k - 1]:.6f} then {recording.t[k]:.6f} s)", code="time_not_monotonic")
     for name in ("collision", "segment_start"):
         if np.shape(getattr(recording, name)) != (n,):
             raise RecordingError(f"{where}: {name} must have shape ({n},)")

@@ -33,6 +33,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from pipelines.atomic import write_json_atomic
 from pipelines.data.recording import N_JOINTS, Recording
+from pipelines.dynamics.friction import FRICTION_TERMS, fit_friction, friction_regressors
 from pipelines.evaluate import evaluate_many
 from pipelines.models.base import Detector, DetectorError, register_detector
 
@@ -40,7 +41,6 @@ STATE_FILE = "mob_state.json"
 STATE_FORMAT = 1
 #: Probability at exactly the threshold; the evaluation contract alarms strictly above 0.99.
 P_AT_THRESHOLD = 0.99
-FRICTION_TERMS = ("tau_c", "tau_rest", "tau_s", "beta1", "beta2")
 GROUPS = ("motion", "standstill")
 Six = tuple[float, float, float, float, float, float]
 
@@ -101,40 +101,6 @@ class MOBState:
             raise DetectorError("malformed MOB state: thresholds must be positive")
         k = payload.get("k")
         return cls(*arrays, k=None if k is None else float(k))
-
-
-def holding_sign(q_err: np.ndarray, dq_d: np.ndarray, reference_eps: float) -> np.ndarray:
-    """Return sgn(τ_h): sign of q̇_d where the reference moves, else of the position error q_d − q."""
-    return np.where(np.abs(dq_d) >= reference_eps, np.sign(dq_d), np.sign(q_err))
-
-
-def friction_regressors(dq: np.ndarray, dq_d: np.ndarray, q_err: np.ndarray, velocity_eps: float,
-                        reference_eps: float) -> np.ndarray:
-    """Return eq. 18's regressors [n, 6, 5]: τ_f = X @ (τ_c, τ_rest, τ_s, β1, β2) per joint.
-
-    The three regimes are disjoint, so one least-squares fit of this design fits each regime on
-    its own samples: motion (τ_c, β1, β2), rest (τ_rest, the level held at q̇_d = 0, which eq. 18
-    sets to τ_c) and breaking away (τ_s).
-    """
-    moving = np.abs(dq) >= velocity_eps
-    at_rest = ~moving & (np.abs(dq_d) < reference_eps)
-    breaking_away = ~moving & ~at_rest
-    hold = holding_sign(q_err, dq_d, reference_eps)
-    return np.stack([moving * np.sign(dq), at_rest * hold, breaking_away * hold, moving * dq**2, moving * dq],
-                    axis=-1)
-
-
-def fit_friction(tau_mob: np.ndarray, regressors: np.ndarray, rest_level: str = "coulomb") -> np.ndarray:
-    """Least-squares fit of (τ_c, τ_rest, τ_s, β1, β2) per joint to τ_MOB on free motion; return [5, 6].
-
-    `rest_level='coulomb'` is eq. 18 as printed (τ_rest = τ_c); 'fitted' keeps the rest level's own fit.
-    """
-    params = np.zeros((len(FRICTION_TERMS), N_JOINTS))
-    for j in range(N_JOINTS):
-        params[:, j] = np.linalg.lstsq(regressors[:, j, :], tau_mob[:, j], rcond=None)[0]
-    if rest_level == "coulomb":
-        params[1] = params[0]
-    return params
 
 
 def _dilate(mask: np.ndarray, samples: int) -> np.ndarray:
