@@ -154,6 +154,19 @@ class CollisionSection(_Section):
         return self
 
 
+class JointDefect(_Section):
+    """A manufacturing defect on one joint of one unit: a tight or damaged gearbox, a dragging brake.
+
+    The unit's drawn friction on that joint is multiplied by the factors (after the draw, so every
+    other parameter of the unit, and every other unit, stays as it was).
+    """
+
+    serial: str = Field(min_length=1)
+    joint: int = Field(ge=1, le=6, description="joint number 1..6")
+    coulomb_factor: float = Field(3.0, gt=0, description="true Coulomb and static friction x this")
+    viscous_factor: float = Field(3.0, gt=0, description="true viscous friction x this")
+
+
 class TwinConfig(_Section):
     """Every parameter of the twin of one robot model; one instance describes the whole fleet."""
 
@@ -165,10 +178,25 @@ class TwinConfig(_Section):
     trajectory: TrajectorySection
     collisions: CollisionSection = CollisionSection()
     observer_gain: Joint6 = (20.0,) * 6
+    defects: tuple[JointDefect, ...] = Field((), description="units drawn with a defective joint (default none)")
 
     def sha256(self) -> str:
-        """Return the hex sha256 of the canonical JSON of this config (recorded in headers)."""
-        return hashlib.sha256(json.dumps(self.model_dump(mode="json"), sort_keys=True).encode()).hexdigest()
+        """Return the hex sha256 of the canonical JSON of this config (recorded in headers).
+
+        A config without defects hashes as it did before defects existed.
+        """
+        payload = self.model_dump(mode="json", exclude={"defects"} if not self.defects else None)
+        return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
+
+    def with_defect(self, serial: str, joint: int, coulomb_factor: float = 3.0,
+                    viscous_factor: float = 3.0) -> TwinConfig:
+        """Return a copy in which unit `serial` has joint `joint` (1..6) with that much more friction."""
+        defect = JointDefect(serial=serial, joint=joint, coulomb_factor=coulomb_factor, viscous_factor=viscous_factor)
+        return self.model_copy(update={"defects": (*self.defects, defect)})
+
+    def defect_of(self, serial: str) -> list[JointDefect]:
+        """Return the defects drawn into unit `serial` (empty for a healthy unit)."""
+        return [d for d in self.defects if d.serial == serial]
 
     def with_overrides(self, overrides: dict[str, Any]) -> TwinConfig:
         """Return a copy with nested fields replaced, e.g. {'spread': {'coulomb_rel': 0.05}}."""

@@ -9,7 +9,7 @@ makes a unit differ more or less from the nominal one but keeps the direction in
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -81,9 +81,22 @@ def draw_unit(config: TwinConfig, serial: str, fleet_seed: int) -> UnitParameter
         com_offset_m=sp.com_offset_m * com_z,
         rotor_inertia_kgm2=np.asarray(config.robot.rotor_inertia_kgm2) * (1.0 + sp.rotor_inertia_rel * u[1]),
         torque_constant_ratio=1.0 + sp.torque_constant_rel * u[2],
-        friction=_draw_friction(config, z, phases),
+        friction=_with_defects(_draw_friction(config, z, phases), config, serial),
         warmup_time_constant_s=float(config.friction.warmup_time_constant_s * np.exp(sp.drift_rel * z[9, 0])),
     )
+
+
+def _with_defects(friction: FrictionParameters, config: TwinConfig, serial: str) -> FrictionParameters:
+    """Apply the config's joint defects of this unit: its friction on that joint times the factors."""
+    defects = config.defect_of(serial)
+    if not defects:
+        return friction
+    coulomb, static, viscous = friction.coulomb_nm.copy(), friction.static_nm.copy(), friction.viscous_nms.copy()
+    for d in defects:
+        coulomb[d.joint - 1] *= d.coulomb_factor
+        static[d.joint - 1] *= d.coulomb_factor
+        viscous[d.joint - 1] *= d.viscous_factor
+    return replace(friction, coulomb_nm=coulomb, static_nm=static, viscous_nms=viscous)
 
 
 def _draw_friction(config: TwinConfig, z: np.ndarray, phases: np.ndarray) -> FrictionParameters:

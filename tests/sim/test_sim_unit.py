@@ -75,3 +75,19 @@ def test_empty_serial_is_refused(ur5) -> None:
 def test_m0609_units_use_its_preset() -> None:
     unit = draw_unit(twin_config("m0609"), "M0609-1", 1)
     assert unit.robot == "m0609" and unit.friction.coulomb_nm[0] > 5.0
+
+
+def test_a_defective_joint_changes_only_that_units_joint_and_keeps_old_draws() -> None:
+    from pipelines.sim.config import twin_config
+
+    base = twin_config("ur5")
+    sick = base.with_defect("SN-BAD", joint=2, coulomb_factor=2.5, viscous_factor=3.0)
+    assert base.sha256() == twin_config("ur5").sha256() and sick.sha256() != base.sha256()
+    a, b = draw_unit(base, "SN-BAD", 3), draw_unit(sick, "SN-BAD", 3)
+    ratio_c, ratio_v = b.friction.coulomb_nm / a.friction.coulomb_nm, b.friction.viscous_nms / a.friction.viscous_nms
+    np.testing.assert_allclose(ratio_c, [1, 2.5, 1, 1, 1, 1])
+    np.testing.assert_allclose(ratio_v, [1, 3.0, 1, 1, 1, 1])
+    np.testing.assert_allclose(b.friction.static_nm / a.friction.static_nm, [1, 2.5, 1, 1, 1, 1])
+    assert a.summary()["link_mass_scale"] == b.summary()["link_mass_scale"]
+    assert draw_unit(sick, "SN-OK", 3).summary() == draw_unit(base, "SN-OK", 3).summary()
+    assert sick.with_overrides({}).defects == sick.defects
