@@ -262,6 +262,17 @@ class JobQueue:
                 requeued.append(str(row["job_id"]))
         return requeued
 
+    def release(self, job_id: str, worker: str, reason: str, *, max_attempts: int = 3) -> JobState:
+        """Give a job whose run crashed back to the queue (failed after `max_attempts` claims); return its state."""
+        now = time.time()
+        with self._write() as conn:
+            row = _row(conn, job_id)
+            if row["worker"] != worker or row["state"] not in ("running", "gated"):
+                raise JobQueueError(f"job {job_id}: worker {worker} does not hold it (state {row['state']})")
+            state = "failed" if row["attempts"] >= max_attempts else "queued"
+            _set_state(conn, row, state, now, {"error" if state == "failed" else "released": reason})
+        return state  # type: ignore[return-value]
+
     def get(self, job_id: str) -> Job:
         """Return one job; raise JobQueueError when there is none with that id."""
         return _job(_row(self.conn, job_id))

@@ -1,0 +1,145 @@
+"""The service's local worker pool: claims queued jobs and runs each in a child process (`run_job`).
+
+A `concurrent.futures.ProcessPoolExecutor` (spawn) runs at most `config.workers` jobs at once. The
+pool's process claims each job under its own worker id, and the child heartbeats and moves it under
+that id; children die with the pool's process (Linux parent-death signal), so a service killed
+mid-job leaves no orphan writing into the job folder, and the restarted service's `recover()`
+re-queues the job. A child that crashes gives its job back to the queue. Progress events from the
+children reach the `progress` callable in the pool's process (`poll()` drains them).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import queue as queue_mod
+import signal
+import sys
+import time
+from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from multiprocessing import get_context
+from typing import Any
+
+from fleet.service.config import ServiceConfig
+from fleet.service.jobs import Job, JobQueue, worker_id
+from fleet.service.worker import JobOutcome, ProgressCallback, ProgressEvent, run_job
+
+_PR_SET_PDEATHSIG = 1
+_child_progress: Any = None
+
+
+def _die_with_parent() -> None:
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+        except OSError:
+            pass
+
+
+def _init_child(progress_queue: Any) -> None:
+    global _child_progress
+    _die_with_parent()
+    _child_progress = progress_queue
+
+
+def _run_in_child(job_json: str, config_json: str, worker: str) -> JobOutcome:
+    """Run one job in a pool process (its progress goes back through the pool's queue)."""
+    config = ServiceConfig.model_validate_json(config_json)
+    job = Job.model_validate_json(job_json)
+    jobs = JobQueue(config.db_path(), lease_s=config.lease_s)
+
+    def progress(event: ProgressEvent) -> None:
+        if _child_progress is not None:
+            _child_progress.put(event.model_dump_json())
+
+    try:
+        return run_job(job, home=config.resolved_home(), baseline_ref=config.baseline_ref,
+                       source_collisions=config.source_collisions, gates=config.gates, progress=progress,
+                       baseline_dir=config.baseline_dir, params=config.job, queue=jobs, worker=worker,
+                       actor=config.name, alias=config.publish_alias)
+    finally:
+        jobs.close()
+
+
+class WorkerPool:
+    """Runs the service's queued jobs, `config.workers` at a time, in child processes."""
+
+    def __init__(self, config: ServiceConfig, *, progress: ProgressCallback | None = None) -> None:
+        self.config = config
+        self.queue = JobQueue(config.db_path(), lease_s=config.lease_s)
+        self.worker = worker_id()
+        self.progress = progress
+        self._ctx = get_context("spawn")
+        self._events = self._ctx.Queue()
+        self._executor = self._new_executor()
+        self._inflight: dict[str, Future[JobOutcome]] = {}
+
+    def _new_executor(self) -> ProcessPoolExecutor:
+        return ProcessPoolExecutor(max_workers=self.config.workers, mp_context=self._ctx,
+                                   initializer=_init_child, initargs=(self._events,))
+
+    def recover(self) -> list[str]:
+        """Re-queue the jobs a dead worker left (call at service start); return their ids."""
+        return self.queue.recover(max_attempts=self.config.max_attempts)
+
+    def poll(self) -> list[JobOutcome]:
+        """Forward progress, collect finished jobs, claim new ones up to the limit; return the finished."""
+        self._drain()
+        finished = [self._collect(job_id, fut) for job_id, fut in list(self._inflight.items()) if fut.done()]
+        for outcome in finished:
+            if outcome is not None:
+                self._inflight.pop(outcome.job_id, None)
+        while len(self._inflight) < self.config.workers and (job := self.queue.claim(self.worker)) is not None:
+            self._inflight[job.job_id] = self._executor.submit(
+                _run_in_child, job.model_dump_json(), self.config.model_dump_json(), self.worker)
+        return [o for o in finished if o is not None and o.state != "queued"]
+
+    def _collect(self, job_id: str, fut: Future[JobOutcome]) -> JobOutcome | None:
+        try:
+            return fut.result()
+        except BrokenProcessPool as exc:
+            return self._crashed(job_id, f"its worker process died ({exc})")
+        except Exception as exc:  # a lost lease or a database error: the queue decides what happens next
+            return self._crashed(job_id, f"{type(exc).__name__}: {exc}")
+
+    def _crashed(self, job_id: str, reason: str) -> JobOutcome:
+        self._inflight.pop(job_id, None)
+        if isinstance(self._executor, ProcessPoolExecutor) and getattr(self._executor, "_broken", False):
+            self._executor.shutdown(wait=False, cancel_futures=True)
+            self._executor = self._new_executor()
+        job = self.queue.get(job_id)
+        state = job.state
+        if job.worker == self.worker and state in ("running", "gated"):
+            state = self.queue.release(job_id, self.worker, reason, max_attempts=self.config.max_attempts)
+        return JobOutcome(job_id=job_id, serial=job.serial, state=state, accepted=None, summary=reason,
+                          reasons=[reason], job_dir=self.config.service_dir() / "jobs" / job_id)
+
+    def _drain(self) -> None:
+        while True:
+            try:
+                raw = self._events.get_nowait()
+            except queue_mod.Empty:
+                return
+            if self.progress is not None:
+                self.progress(ProgressEvent.model_validate_json(raw))
+
+    @property
+    def busy(self) -> int:
+        """How many jobs are running now."""
+        return len(self._inflight)
+
+    def run_until_idle(self, timeout_s: float, interval_s: float = 0.2) -> list[JobOutcome]:
+        """Poll until no job is queued or running (or `timeout_s` passes); return every finished outcome."""
+        deadline, outcomes = time.monotonic() + timeout_s, []
+        while time.monotonic() < deadline:
+            outcomes += self.poll()
+            if not self._inflight and not self.queue.list("queued"):
+                break
+            time.sleep(interval_s)
+        self._drain()
+        return outcomes
+
+    def close(self) -> None:
+        """Stop the pool: running children are stopped, their jobs are re-queued by the next recover()."""
+        self._executor.shutdown(wait=False, cancel_futures=True)
+        self.queue.close()
