@@ -1,0 +1,60 @@
+"""Fixtures for the service tests: a tiny twin fleet (sources, a baseline MNN, one unit's upload) and gates."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+LENIENT_GATES = """schema_version = 1
+name = "test-lenient"
+robot_model = "ur5"
+[detection]
+df_rate_upper95_max = 1.0
+dd_mean_ms_max = 10000
+dd_p95_ms_max = 10000
+[false_positives]
+fpn_per_hour_upper95_max_cf = 100000
+[evidence]
+min_collisions = 1
+min_free_motion_minutes = 0.4
+"""
+
+
+@dataclass
+class TinyFleet:
+    """A baseline detector folder, source collisions the baseline never saw, an upload, and gate files."""
+
+    root: Path
+    baseline_dir: Path
+    source_collisions: list[Path]
+    upload: Path
+    lenient_gates: Path
+    strict_gates: Path
+
+
+@pytest.fixture(scope="session")
+def tiny_fleet(tmp_path_factory) -> TinyFleet:
+    from pipelines.data.recording import write_recording
+    from pipelines.sim import Session, simulate, twin_config
+    from pipelines.train import train_detector
+
+    root = tmp_path_factory.mktemp("tiny_fleet")
+    twin = twin_config("ur5")
+
+    def sim(serial: str, scenario: str, seconds: float, session: str) -> Path:
+        rec = simulate(twin, Session(serial, 6, scenario, 2.0, seconds, session=session))
+        return write_recording(rec, root / f"{serial}_{scenario}_{session}.parquet")
+
+    train = [sim("SRC-1", "collision_session", 60, "t"), sim("SRC-2", "collision_session", 60, "t"),
+             sim("SRC-1", "free_motion", 40, "t")]
+    pool = [sim("SRC-1", "collision_session", 45, "pool"), sim("SRC-2", "collision_session", 45, "pool")]
+    upload = sim("UR5-T1", "free_motion", 100, "eol")
+    baseline = root / "baseline"
+    train_detector("mnn", "ver4", train, out_dir=baseline, max_epochs=3, num_threads=1, batch_size=512, seed=0)
+    lenient = root / "lenient.toml"
+    lenient.write_text(LENIENT_GATES)
+    from pipelines.acceptance.gates import DEFAULT_GATES_FILE
+
+    return TinyFleet(root, baseline, pool, upload, lenient, DEFAULT_GATES_FILE)
