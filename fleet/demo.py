@@ -18,13 +18,13 @@ from pathlib import Path
 import torch
 from rich.console import Console
 
+from fleet.publish import publish_baseline, publish_unit_model
 from pipelines.data.recording import read_recording
 from pipelines.export import export_detector
+from pipelines.jobs.finetune_job import FinetuneJobSpec, run_finetune_job
 from pipelines.sim.fleet import load_fleet_config, read_manifest, run_fleet
 from pipelines.train import train_detector
-from pipelines.jobs.finetune_job import FinetuneJobSpec, manifest_extra, run_finetune_job
 from registry.api import Registry
-from registry.manifest import load_manifest_extra
 
 DEPLOY = Path(__file__).resolve().parent.parent / "deploy"
 console = Console()
@@ -53,8 +53,9 @@ def baseline(root: Path, data: Path, reg: Registry) -> Path:
     recs = [read_recording(p) for p in files[:2]]
     onnx = export_detector(detector, out / "model.onnx", recs, model_version="baseline", threshold=0.99, cf_ms=3,
                            training_data_sha256=[])
-    manifest = reg.publish(onnx, name="mnn-ur5", kind="baseline", actor="demo")
-    reg.set_alias(f"mnn-ur5:{manifest.version}", "production", actor="demo", reason="demo baseline")
+    manifest = publish_baseline(reg, onnx, out, name="mnn-ur5", actor="demo", training_data_sha256=[],
+                                model_version="baseline", threshold=0.99, alias="production",
+                                reason="demo baseline")
     console.print(f"  baseline mnn-ur5:{manifest.version} published and promoted to production", highlight=False)
     return out
 
@@ -74,15 +75,10 @@ def finetune(root: Path, data: Path, base: Path, reg: Registry) -> None:
     if not result.accepted or result.model_path is None:
         console.print("  no model published: a model that fails its gates is never released", highlight=False)
         return
-    serial = read_recording(spec.target[0]).header.serial
-    parent = reg.resolve("mnn-ur5@production")
-    extra = load_manifest_extra(manifest_extra(result, spec, parent=(parent.name, parent.version)))
-    manifest = reg.publish(result.model_path, name=f"unit/{serial}", kind="unit", serial=serial, extra=extra,
-                           actor="demo")
-    reg.set_alias(f"unit/{serial}:{manifest.version}", "candidate", actor="demo", reason="passed gates")
+    manifest = publish_unit_model(reg, result, spec, baseline_ref="mnn-ur5@production", actor="demo")
     report = reg.verify()
     key = manifest.signature.key_id if manifest.signature else "-"
-    console.print(f"  unit/{serial}:{manifest.version} signed (key {key}) and set as candidate; "
+    console.print(f"  {manifest.ref} signed (key {key}) and set as candidate; "
                   f"registry verify: {report.checked} models, "
                   f"{'ok' if report.ok else report.problems}", highlight=False)
 

@@ -16,6 +16,7 @@ import importlib.metadata as md
 import os
 import platform
 import sqlite3
+from collections.abc import Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import BinaryIO
@@ -23,10 +24,19 @@ from typing import BinaryIO
 from pydantic import BaseModel, ConfigDict, ValidationError
 
 from registry import db
+from registry.artifact import checked_contract, inspect_onnx
 from registry.config import load_config, open_blob_store
-from registry.db import AuditEvent, MetadataDB, ModelRow, utc_now
+from registry.db import AuditEvent, MetadataDB, ModelRow, Signer, utc_now
 from registry.diff import ManifestDiff, diff_manifests
-from registry.errors import AliasHistoryError, ManifestError, NotFoundError, StorageError
+from registry.errors import (
+    AliasHistoryError,
+    DuplicateArtifactError,
+    InvalidReferenceError,
+    ManifestError,
+    NotFoundError,
+    RegistryMissingError,
+    StorageError,
+)
 from registry.home import registry_root, resolve_home
 from registry.maintenance import (
     ExportResult,
@@ -46,11 +56,10 @@ from registry.manifest import (
     load_manifest,
     manifest_json,
 )
+from registry.policy import ReleasePolicy, check_promotion, load_policy
 from registry.refs import ModelRef, check_alias, check_name, parse_alias_ref, parse_ref
-from registry.signing import KeyInfo, KeyStore, sign_manifest
+from registry.signing import KeyInfo, KeyStore, sign_bytes, sign_manifest
 from registry.store import BlobInfo, BlobStore
-
-ONNX_METADATA_MAX_BYTES = 256 << 20
 
 
 def default_actor() -> str:
@@ -70,24 +79,6 @@ def publisher_software() -> dict[str, str]:
         except md.PackageNotFoundError:
             versions[package] = "not installed"
     return versions
-
-
-def onnx_metadata_props(artifact: Path | bytes) -> dict[str, str]:
-    """Return an ONNX model's metadata_props if onnx is importable and the bytes parse; else {}."""
-    try:
-        import onnx
-    except ImportError:
-        return {}
-    try:
-        if isinstance(artifact, Path):
-            if artifact.stat().st_size > ONNX_METADATA_MAX_BYTES:
-                return {}
-            model = onnx.load_model(str(artifact), load_external_data=False)
-        else:
-            model = onnx.load_model_from_string(artifact)
-    except Exception:  # noqa: BLE001 - any parse failure just means "no metadata to show"
-        return {}
-    return {prop.key: prop.value for prop in model.metadata_props}
 
 
 class ModelSummary(BaseModel):
@@ -114,7 +105,7 @@ def _alias_stack(moves: list[AuditEvent]) -> list[int]:
     """Replay an alias's moves into the stack of targets a rollback walks back through."""
     stack: list[int] = []
     for move in moves:
-        if move.action == "set_alias" and move.to_version is not None:
+        if move.action in ("set_alias", "override") and move.to_version is not None:
             stack.append(move.to_version)
         elif move.action == "rollback" and stack:
             stack.pop()
@@ -124,8 +115,14 @@ def _alias_stack(moves: list[AuditEvent]) -> list[int]:
 class Registry:
     """Versioned, signed model store: publish, resolve, aliases with history, verify, gc, export."""
 
-    def __init__(self, root: Path, *, blob_store: BlobStore | None = None) -> None:
+    def __init__(self, root: Path, *, blob_store: BlobStore | None = None, create: bool = True,
+                 policy: Path | ReleasePolicy | None = None) -> None:
         self.root = Path(root)
+        if not create and not (self.root / db.DB_FILE).is_file():
+            raise RegistryMissingError(
+                f"no registry at {self.root} (nothing was created): check --home / FLEET_HOME, "
+                "or run `fleet registry keygen` there to start one")
+        self.policy = policy if isinstance(policy, ReleasePolicy) else load_policy(policy, self.root)
         try:
             self.root.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
@@ -137,9 +134,16 @@ class Registry:
         self.keys = KeyStore(self.root / "keys")
 
     @classmethod
-    def open_home(cls, home: Path | None = None) -> Registry:
+    def open_home(cls, home: Path | None = None, *, create: bool = True) -> Registry:
         """Open the registry under a fleet state directory (`--home`, else FLEET_HOME, else default)."""
-        return cls(registry_root(resolve_home(home)))
+        return cls(registry_root(resolve_home(home)), create=create)
+
+    def event_signer(self) -> Signer | None:
+        """Sign audit events with the registry key (None before a key exists)."""
+        if not self.keys.exists():
+            return None
+        key = self.keys.private_key()
+        return lambda payload: sign_bytes(key, payload)
 
     def close(self) -> None:
         """Close the metadata database."""
@@ -159,7 +163,8 @@ class Registry:
             reason = f"key {info.key_id}"
             if info.replaced_key_id:
                 reason += f" replaces {info.replaced_key_id}"
-            db.log_event(conn, at=utc_now(), actor=actor or default_actor(), action="keygen", reason=reason)
+            db.log_event(conn, at=utc_now(), actor=actor or default_actor(), action="keygen", reason=reason,
+                         signer=self.event_signer())
         return info
 
     def publish(self, artifact: Path | bytes, *, name: str, kind: ModelKind, serial: str | None = None,
@@ -172,14 +177,19 @@ class Registry:
         extra = extra if extra is not None else ManifestExtra()
         _check_identity(name, kind, serial, extra)
         private_key = self.keys.private_key()
+        what = str(artifact) if isinstance(artifact, Path) else "the artifact"
+        metadata = inspect_onnx(artifact, what)
+        contract = checked_contract(metadata, extra, serial, self.policy.rule_for(name).required_metadata, what)
+        extra = extra.model_copy(update={"contract": contract})
         with self.db.read() as conn:  # models are never deleted, so a parent checked here stays valid
             self._check_parent(conn, extra)
         blob = self._put(artifact)
         artifact_ref = ArtifactRef(sha256=blob.sha256, size=blob.size,
                                    filename=artifact.name if isinstance(artifact, Path) else None,
-                                   onnx_metadata=onnx_metadata_props(artifact))
+                                   onnx_metadata=metadata)
         actor = actor or default_actor()
         with self.db.write() as conn:
+            _refuse_duplicate(conn, name, blob.sha256)
             if self.store.size(blob.sha256) != blob.size:  # removed by a gc that ran meanwhile
                 self._put(artifact)
             version = db.next_version(conn, name)
@@ -189,7 +199,7 @@ class Registry:
             db.insert_model(conn, ModelRow(name, version, kind, serial, blob.sha256, blob.size,
                                            manifest_json(manifest), now.isoformat(), actor))
             db.log_event(conn, at=now, actor=actor, action="publish", name=name, to_version=version,
-                         reason=f"artifact sha256 {blob.sha256}")
+                         reason=f"artifact sha256 {blob.sha256}", signer=self.event_signer())
         return manifest
 
     def _put(self, artifact: Path | bytes) -> BlobInfo:
@@ -213,23 +223,32 @@ class Registry:
         return load_manifest(row.manifest_json)
 
     def set_alias(self, target: str | ModelRef, alias: str, *, actor: str | None = None,
-                  reason: str = "") -> AuditEvent:
-        """Point `NAME@alias` at the version `target` resolves to, logging who, when, from, to, why.
+                  reason: str = "", override: bool = False) -> AuditEvent | None:
+        """Point `NAME@alias` at the version `target` names (`NAME:VERSION` or `NAME@OTHER`), logging who,
+        when, from, to, why; return None ("no change") when it already points there.
 
-        Setting an alias to the version it already names changes nothing and returns its last move.
+        The release policy decides: a gated alias needs a passed gate verdict, or `override=True` by an
+        actor the policy names, with a reason (logged as an `override` event). PolicyError if not.
         """
         ref = _as_ref(target)
+        if ref.version is None and ref.alias is None:
+            raise InvalidReferenceError(f"promote names one version: {ref.name}:VERSION or {ref.name}@ALIAS, "
+                                        f"not {ref.name} alone (which would silently mean the latest)")
         check_alias(alias)
+        actor = actor or default_actor()
+        signer = self.event_signer()
         with self.db.write() as conn:
-            version = db.resolve_row(conn, ref).version
+            row = db.resolve_row(conn, ref)
             current = db.get_alias(conn, ref.name, alias)
-            if current == version:
-                return db.events(conn, ref.name, alias)[-1]
+            if current == row.version:
+                return None
+            overridden = check_promotion(self.policy, load_manifest(row.manifest_json), alias, actor=actor,
+                                         override=override, reason=reason)
             now = utc_now()
-            db.put_alias(conn, ref.name, alias, version, now)
-            return db.log_event(conn, at=now, actor=actor or default_actor(), action="set_alias",
-                                name=ref.name, alias=alias, from_version=current, to_version=version,
-                                reason=reason)
+            db.put_alias(conn, ref.name, alias, row.version, now)
+            return db.log_event(conn, at=now, actor=actor, action="override" if overridden else "set_alias",
+                                name=ref.name, alias=alias, from_version=current, to_version=row.version,
+                                reason=reason, signer=signer)
 
     def rollback(self, alias_ref: str | ModelRef, *, actor: str | None = None,
                  reason: str = "") -> AuditEvent:
@@ -248,7 +267,7 @@ class Registry:
             db.put_alias(conn, ref.name, ref.alias, previous, now)
             return db.log_event(conn, at=now, actor=actor or default_actor(), action="rollback",
                                 name=ref.name, alias=ref.alias, from_version=current, to_version=previous,
-                                reason=reason)
+                                reason=reason, signer=self.event_signer())
 
     def history(self, ref: str | ModelRef) -> list[AuditEvent]:
         """Return an alias's moves (`NAME@ALIAS`), or every event of a name (`NAME`), oldest first."""
@@ -293,9 +312,13 @@ class Registry:
         """Return the ONNX artifact's bytes, checked against the manifest's sha256 (IntegrityError if not)."""
         return self.store.read_verified(self.resolve(ref).artifact.sha256)
 
-    def verify(self, ref: str | ModelRef | None = None) -> VerifyReport:
-        """Check every model version (or one) against its blob digest, signature and record."""
-        return verify_models(self, None if ref is None else _as_ref(ref))
+    def verify(self, refs: str | ModelRef | Sequence[str | ModelRef] | None = None) -> VerifyReport:
+        """Check model versions (all, or those the references name: `NAME` is every version of it)
+        against blob digest, signature and record, and the audit log's hash chain."""
+        if refs is None:
+            return verify_models(self, None)
+        items = [refs] if isinstance(refs, str | ModelRef) else list(refs)
+        return verify_models(self, [_as_ref(r) for r in items])
 
     def gc(self, *, dry_run: bool = False, actor: str | None = None) -> GcReport:
         """Remove blobs no model version references; never a referenced one."""
@@ -312,6 +335,14 @@ class Registry:
     def public_key_pem(self) -> bytes:
         """Return the registry's current public key (PEM), the one thing a unit needs to verify models."""
         return self.keys.public_key_pem()
+
+
+def _refuse_duplicate(conn: sqlite3.Connection, name: str, sha256: str) -> None:
+    """Refuse to publish bytes that are already a version of `name` (it would look like a new model)."""
+    same = [r.version for r in db.list_models(conn, name) if r.name == name and r.artifact_sha256 == sha256]
+    if same:
+        raise DuplicateArtifactError(f"this file is already {name}:{same[0]} (sha256 {sha256}); not published "
+                                     f"again: promote {name}:{same[0]} instead")
 
 
 def _check_identity(name: str, kind: str, serial: str | None, extra: ManifestExtra) -> None:

@@ -42,6 +42,8 @@ R = TypeVar("R")
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON document on stdout for scripts.")]
 ActorOpt = Annotated[str | None, typer.Option("--actor", help="Who, for the audit log (default: OS user).")]
 ReasonOpt = Annotated[str, typer.Option("--reason", "-m", help="Why, for the audit log.")]
+HomeOpt = Annotated[Path | None, typer.Option(
+    "--home", help="Fleet state directory (also accepted before the command; FLEET_HOME otherwise).")]
 
 
 class Kind(StrEnum):
@@ -79,9 +81,10 @@ def _handles_errors(command: Callable[P, R]) -> Callable[P, R]:
     return wrapper
 
 
-def _open(ctx: typer.Context) -> Registry:
+def _open(ctx: typer.Context, home: Path | None, *, create: bool = False) -> Registry:
+    """Open the registry `--home` names (after or before the command); only keygen may create one."""
     state = ctx.ensure_object(_State)
-    return Registry(registry_root(resolve_home(state.home)))
+    return Registry(registry_root(resolve_home(home if home is not None else state.home)), create=create)
 
 
 @registry_app.callback()
@@ -98,9 +101,9 @@ def main(
 @_handles_errors
 def keygen(ctx: typer.Context, force: Annotated[bool, typer.Option(
         "--force", help="Replace an existing key (old public keys stay trusted).")] = False,
-        actor: ActorOpt = None, json_out: JsonOpt = False) -> None:
-    """Generate the registry's Ed25519 signing key pair."""
-    with _open(ctx) as reg:
+        actor: ActorOpt = None, json_out: JsonOpt = False, home: HomeOpt = None) -> None:
+    """Generate the registry's Ed25519 signing key pair (this creates the registry)."""
+    with _open(ctx, home, create=True) as reg:
         info = reg.keygen(force=force, actor=actor)
     if json_out:
         _emit({"key_id": info.key_id, "public_key": info.public_key_path,
@@ -137,26 +140,28 @@ def publish(
     manifest: Annotated[Path | None, typer.Option(
         "--manifest", help="JSON of training-side fields: parent, datasets, hyperparameters, metrics, gate.",
         dir_okay=False)] = None,
-    actor: ActorOpt = None, json_out: JsonOpt = False,
+    actor: ActorOpt = None, json_out: JsonOpt = False, home: HomeOpt = None,
 ) -> None:
-    """Publish an ONNX file as the next version of NAME, signed."""
+    """Publish an ONNX model file as the next version of NAME, signed (refused unless it is a loadable
+    single-file ONNX whose metadata matches its manifest)."""
     extra = _read_extra(manifest)
-    with _open(ctx) as reg:
+    with _open(ctx, home) as reg:
         published = reg.publish(file, name=name, kind=kind.value, serial=serial, extra=extra, actor=actor)
     if json_out:
         _emit(published)
         return
     key = published.signature.key_id if published.signature else "—"
-    render.console().print(f"Published [bold]{published.ref}[/bold]: sha256 {published.artifact.sha256}, "
-                           f"{published.artifact.size} bytes, signed with key {key}")
+    typer.echo(f"Published {published.ref}: sha256 {published.artifact.sha256}, "
+               f"{published.artifact.size} bytes, signed with key {key}")
 
 
 @registry_app.command("list")
 @_handles_errors
 def list_(ctx: typer.Context, prefix: Annotated[str | None, typer.Argument(
-        help="Only names starting with this, e.g. 'unit/'.")] = None, json_out: JsonOpt = False) -> None:
+        help="Only names starting with this, e.g. 'unit/'.")] = None, json_out: JsonOpt = False,
+        home: HomeOpt = None) -> None:
     """List every published model version with its aliases."""
-    with _open(ctx) as reg:
+    with _open(ctx, home) as reg:
         models = reg.list_models(prefix)
     if json_out:
         _emit([m.model_dump(mode="json") for m in models])
@@ -167,9 +172,9 @@ def list_(ctx: typer.Context, prefix: Annotated[str | None, typer.Argument(
 @registry_app.command()
 @_handles_errors
 def show(ctx: typer.Context, ref: Annotated[str, typer.Argument(help="NAME, NAME@ALIAS or NAME:VERSION.")],
-         json_out: JsonOpt = False) -> None:
+         json_out: JsonOpt = False, home: HomeOpt = None) -> None:
     """Show one model's manifest: lineage, datasets, hyper-parameters, metrics, gate verdict."""
-    with _open(ctx) as reg:
+    with _open(ctx, home) as reg:
         manifest = reg.resolve(parse_ref(ref))
         aliases = reg.aliases(manifest.name)
     if json_out:
@@ -186,9 +191,9 @@ def show(ctx: typer.Context, ref: Annotated[str, typer.Argument(help="NAME, NAME
 def diff(ctx: typer.Context, a: Annotated[str, typer.Argument(help="Reference A.")],
          b: Annotated[str, typer.Argument(help="Reference B.")],
          show_all: Annotated[bool, typer.Option("--all", help="Also list fields that are equal.")] = False,
-         json_out: JsonOpt = False) -> None:
-    """Compare two models: hyper-parameters, datasets, metrics, gate verdicts."""
-    with _open(ctx) as reg:
+         json_out: JsonOpt = False, home: HomeOpt = None) -> None:
+    """Compare two models: ONNX metadata, contract, hyper-parameters, datasets, metrics, gate verdicts."""
+    with _open(ctx, home) as reg:
         result = reg.diff(parse_ref(a), parse_ref(b))
     if json_out:
         entries = result.entries if show_all else result.changes
@@ -201,19 +206,32 @@ def diff(ctx: typer.Context, a: Annotated[str, typer.Argument(help="Reference A.
 @_handles_errors
 def promote(ctx: typer.Context, ref: Annotated[str, typer.Argument(help="NAME:VERSION (or NAME@ALIAS).")],
             alias: Annotated[str, typer.Argument(help="Alias to point at it, e.g. production.")],
-            reason: ReasonOpt = "", actor: ActorOpt = None, json_out: JsonOpt = False) -> None:
-    """Point NAME@ALIAS at a version (logged: who, when, from, to, why)."""
-    with _open(ctx) as reg:
-        event = reg.set_alias(parse_ref(ref), alias, actor=actor, reason=reason)
+            reason: ReasonOpt = "", actor: ActorOpt = None, json_out: JsonOpt = False,
+            override: Annotated[bool, typer.Option(
+                "--override", help="Release a model without a passed gate verdict (release policy: named "
+                "actors only, with --reason; logged as an override).")] = False,
+            home: HomeOpt = None) -> None:
+    """Point NAME@ALIAS at a version (logged: who, when, from, to, why); the release policy decides."""
+    parsed = parse_ref(ref)
+    with _open(ctx, home) as reg:
+        event = reg.set_alias(parsed, alias, actor=actor, reason=reason, override=override)
+        current = reg.aliases(parsed.name).get(alias.strip())
+    if event is None:
+        if json_out:
+            _emit({"ok": True, "changed": False, "name": parsed.name, "alias": alias, "version": current})
+        else:
+            typer.echo(f"no change: {parsed.name}@{alias} already points at version {current}")
+        return
     _report_move(event, json_out)
 
 
 @registry_app.command()
 @_handles_errors
 def rollback(ctx: typer.Context, alias_ref: Annotated[str, typer.Argument(help="NAME@ALIAS.")],
-             reason: ReasonOpt = "", actor: ActorOpt = None, json_out: JsonOpt = False) -> None:
+             reason: ReasonOpt = "", actor: ActorOpt = None, json_out: JsonOpt = False,
+             home: HomeOpt = None) -> None:
     """Move NAME@ALIAS back to its previous target in its history."""
-    with _open(ctx) as reg:
+    with _open(ctx, home) as reg:
         event = reg.rollback(parse_alias_ref(alias_ref), actor=actor, reason=reason)
     _report_move(event, json_out)
 
@@ -231,9 +249,9 @@ def _report_move(event: Any, json_out: bool) -> None:
 @_handles_errors
 def history(ctx: typer.Context, ref: Annotated[str, typer.Argument(
         help="NAME@ALIAS for an alias's moves, or NAME for every event of a model.")],
-        json_out: JsonOpt = False) -> None:
+        json_out: JsonOpt = False, home: HomeOpt = None) -> None:
     """Show the audit log of an alias (or of a model name)."""
-    with _open(ctx) as reg:
+    with _open(ctx, home) as reg:
         found = reg.history(parse_ref(ref))
     if json_out:
         _emit([e.model_dump(mode="json") for e in found])
@@ -243,15 +261,19 @@ def history(ctx: typer.Context, ref: Annotated[str, typer.Argument(
 
 @registry_app.command()
 @_handles_errors
-def verify(ctx: typer.Context, ref: Annotated[str | None, typer.Argument(
-        help="One model (default: every version).")] = None, json_out: JsonOpt = False) -> None:
-    """Check every blob against its sha256 and every manifest against its signature."""
-    with _open(ctx) as reg:
-        report = reg.verify(None if ref is None else parse_ref(ref))
+def verify(ctx: typer.Context, refs: Annotated[list[str] | None, typer.Argument(
+        metavar="[NAME...]", help="Models to check: NAME (every version), NAME:VERSION or NAME@ALIAS "
+        "(default: every version of every model).")] = None,
+        json_out: JsonOpt = False, home: HomeOpt = None) -> None:
+    """Check blobs against their sha256, manifests against their signatures, and the audit log's chain."""
+    with _open(ctx, home) as reg:
+        report = reg.verify(None if not refs else [parse_ref(r) for r in refs])
     if json_out:
         _emit(report)
     elif report.ok:
-        typer.echo(f"OK: {report.checked} model version(s) verified (blob digest, signature, record).")
+        legacy = f", {report.unchained_events} from before the chain" if report.unchained_events else ""
+        typer.echo(f"OK: {report.checked} model version(s) verified (blob digest, signature, record); "
+                   f"audit log: {report.events} event(s) chained and signed{legacy}.")
     else:
         render.console().print(render.verify_table(report))
     if not report.ok:
@@ -262,10 +284,13 @@ def verify(ctx: typer.Context, ref: Annotated[str | None, typer.Argument(
 @_handles_errors
 def export(ctx: typer.Context, ref: Annotated[str, typer.Argument(help="NAME:VERSION (or NAME@ALIAS).")],
            directory: Annotated[Path, typer.Argument(help="Directory to write into.", file_okay=False)],
-           json_out: JsonOpt = False) -> None:
-    """Write a verified model's .onnx, manifest and public key into DIR."""
-    with _open(ctx) as reg:
+           json_out: JsonOpt = False, home: HomeOpt = None) -> None:
+    """Write a verified model's .onnx, manifest and public key into DIR (warns unless its gates passed)."""
+    with _open(ctx, home) as reg:
         result = reg.export(parse_ref(ref), directory)
+    if result.gate != "accepted":
+        what = "has no gate verdict" if result.gate == "missing" else "was REJECTED by its acceptance gates"
+        typer.echo(f"warning: {result.ref} {what}; it is not a releasable model", err=True)
     if json_out:
         _emit(result)
         return
@@ -276,9 +301,9 @@ def export(ctx: typer.Context, ref: Annotated[str, typer.Argument(help="NAME:VER
 @_handles_errors
 def gc(ctx: typer.Context, dry_run: Annotated[bool, typer.Option(
         "--dry-run", help="Only report what would be removed.")] = False,
-        actor: ActorOpt = None, json_out: JsonOpt = False) -> None:
+        actor: ActorOpt = None, json_out: JsonOpt = False, home: HomeOpt = None) -> None:
     """Remove blobs no model version references (never a referenced one)."""
-    with _open(ctx) as reg:
+    with _open(ctx, home) as reg:
         report = reg.gc(dry_run=dry_run, actor=actor or default_actor())
     if json_out:
         _emit(report)

@@ -9,9 +9,11 @@ from __future__ import annotations
 
 import contextlib
 import difflib
+import hashlib
+import json
 import sqlite3
 import threading
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -60,9 +62,22 @@ MIGRATIONS: tuple[str, ...] = (
     );
     CREATE INDEX audit_by_alias ON audit_log (name, alias, id);
     """,
+    """
+    ALTER TABLE audit_log ADD COLUMN prev_hash TEXT;
+    ALTER TABLE audit_log ADD COLUMN key_id TEXT;
+    ALTER TABLE audit_log ADD COLUMN signature TEXT
+    """,
 )
 
-Action = Literal["publish", "set_alias", "rollback", "gc", "keygen"]
+Action = Literal["publish", "set_alias", "override", "rollback", "gc", "keygen"]
+#: actions that move an alias (replayed into the alias's history)
+ALIAS_MOVES = ("set_alias", "override", "rollback")
+AUDIT_CONTEXT = b"cobot-fleet/registry/audit-event/v1\n"
+GENESIS_HASH = "0" * 64
+#: signs an event hash: returns (key id, base64 signature)
+Signer = Callable[[bytes], tuple[str, str]]
+_EVENT_COLUMNS = ("id", "at", "actor", "action", "name", "alias", "from_version", "to_version", "reason",
+                  "prev_hash", "key_id", "signature")
 
 
 def utc_now() -> datetime:
@@ -99,6 +114,9 @@ class AuditEvent(BaseModel):
     from_version: int | None
     to_version: int | None
     reason: str
+    prev_hash: str | None = None
+    key_id: str | None = None
+    signature: str | None = None
 
 
 def _migrate(conn: sqlite3.Connection, migrations: Sequence[str], path: Path) -> None:
@@ -252,34 +270,60 @@ def put_alias(conn: sqlite3.Connection, name: str, alias: str, version: int, at:
         (name, alias, version, at.isoformat()))
 
 
+def event_hash(row: Sequence[object]) -> str:
+    """Return the sha256 (hex) of one audit event as stored: every field but the signature, and the
+    previous event's hash, so an edited, deleted or reordered event breaks the chain after it."""
+    fields = dict(zip(_EVENT_COLUMNS[:10], row[:10], strict=True))
+    payload = json.dumps(fields, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+    return hashlib.sha256(AUDIT_CONTEXT + payload.encode("utf-8")).hexdigest()
+
+
+def event_rows(conn: sqlite3.Connection) -> list[tuple[object, ...]]:
+    """Return every audit-log row as stored (the columns of `_EVENT_COLUMNS`), by id."""
+    return conn.execute(f"SELECT {', '.join(_EVENT_COLUMNS)} FROM audit_log ORDER BY id").fetchall()
+
+
+def _head_hash(conn: sqlite3.Connection) -> str:
+    row = conn.execute(f"SELECT {', '.join(_EVENT_COLUMNS)} FROM audit_log ORDER BY id DESC LIMIT 1").fetchone()
+    return GENESIS_HASH if row is None else event_hash(row)
+
+
 def log_event(conn: sqlite3.Connection, *, at: datetime, actor: str, action: Action, name: str | None = None,
               alias: str | None = None, from_version: int | None = None, to_version: int | None = None,
-              reason: str = "") -> AuditEvent:
-    """Append an audit-log entry and return it."""
+              reason: str = "", signer: Signer | None = None) -> AuditEvent:
+    """Append an audit-log entry chained to the previous one (its hash inside), signed by `signer`."""
+    prev = _head_hash(conn)
+    stamp = at.isoformat()
     cursor = conn.execute(
-        "INSERT INTO audit_log (at, actor, action, name, alias, from_version, to_version, reason) "
-        "VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
-        (at.isoformat(), actor, action, name, alias, from_version, to_version, reason))
-    return AuditEvent(id=int(cursor.lastrowid or 0), at=at, actor=actor, action=action, name=name,
-                      alias=alias, from_version=from_version, to_version=to_version, reason=reason)
+        "INSERT INTO audit_log (at, actor, action, name, alias, from_version, to_version, reason, prev_hash) "
+        "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+        (stamp, actor, action, name, alias, from_version, to_version, reason, prev))
+    event_id = int(cursor.lastrowid or 0)
+    key_id = signature = None
+    if signer is not None:
+        digest = event_hash((event_id, stamp, actor, action, name, alias, from_version, to_version, reason, prev))
+        key_id, signature = signer(AUDIT_CONTEXT + bytes.fromhex(digest))
+        conn.execute("UPDATE audit_log SET key_id = ?, signature = ? WHERE id = ?", (key_id, signature, event_id))
+    return AuditEvent(id=event_id, at=at, actor=actor, action=action, name=name, alias=alias,
+                      from_version=from_version, to_version=to_version, reason=reason, prev_hash=prev,
+                      key_id=key_id, signature=signature)
 
 
 def events(conn: sqlite3.Connection, name: str | None = None, alias: str | None = None) -> list[AuditEvent]:
     """Return audit-log entries, oldest first: all, one name's, or one alias's moves."""
-    query = "SELECT id, at, actor, action, name, alias, from_version, to_version, reason FROM audit_log"
+    query = f"SELECT {', '.join(_EVENT_COLUMNS)} FROM audit_log"
     clauses: list[str] = []
     params: list[str] = []
     if name is not None:
         clauses.append("name = ?")
         params.append(name)
     if alias is not None:
-        clauses.append("alias = ? AND action IN ('set_alias', 'rollback')")
+        clauses.append(f"alias = ? AND action IN {ALIAS_MOVES!r}")
         params.append(alias)
     if clauses:
         query += " WHERE " + " AND ".join(clauses)
     rows = conn.execute(query + " ORDER BY id", params).fetchall()
-    keys = ("id", "at", "actor", "action", "name", "alias", "from_version", "to_version", "reason")
-    return [AuditEvent.model_validate(dict(zip(keys, row, strict=True))) for row in rows]
+    return [AuditEvent.model_validate(dict(zip(_EVENT_COLUMNS, row, strict=True))) for row in rows]
 
 
 def referenced_digests(conn: sqlite3.Connection) -> set[str]:

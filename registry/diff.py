@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -10,7 +11,7 @@ from pydantic import BaseModel, ConfigDict, JsonValue
 
 from registry.manifest import Manifest
 
-SECTIONS = ("model", "hyperparameters", "datasets", "metrics", "gate", "software")
+SECTIONS = ("model", "contract", "onnx", "hyperparameters", "datasets", "metrics", "gate", "software")
 
 
 class DiffEntry(BaseModel):
@@ -61,9 +62,20 @@ def _sections(manifest: Manifest) -> dict[str, dict[str, JsonValue]]:
              "created_at": dumped["created_at"], "artifact.sha256": dumped["artifact"]["sha256"],
              "artifact.size": dumped["artifact"]["size"], "signature.key_id": signature.get("key_id")}
     datasets = {d["name"]: {k: v for k, v in d.items() if k != "name"} for d in dumped["datasets"]}
-    return {"model": model, "hyperparameters": flatten(dumped["hyperparameters"]),
+    return {"model": model, "contract": flatten(dumped.get("contract") or {}),
+            "onnx": {k: _as_number(v) for k, v in dumped["artifact"]["onnx_metadata"].items()},
+            "hyperparameters": flatten(dumped["hyperparameters"]),
             "datasets": flatten(datasets), "metrics": flatten(dumped["metrics"]),
             "gate": flatten(dumped["gate"] or {}), "software": flatten(dumped["software"])}
+
+
+def _as_number(text: str) -> JsonValue:
+    """Return ONNX metadata text as a float when it is a finite number (so a threshold shows its Δ)."""
+    try:
+        value = float(text)
+    except ValueError:
+        return text
+    return value if math.isfinite(value) and text.strip() == text else text
 
 
 def _ref_text(parent: Mapping[str, Any] | None) -> str | None:

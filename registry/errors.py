@@ -53,3 +53,19 @@ class ConfigError(RegistryError, ValueError):
 
 class StorageError(RegistryError):
     """The blob store could not read or write (disk full, permission denied, object store down)."""
+
+
+class ArtifactError(RegistryError, ValueError):
+    """A file that is not a loadable single-file ONNX model, or whose metadata disagrees with its manifest."""
+
+
+class DuplicateArtifactError(RegistryError):
+    """The same bytes are already published under this name; a second version would hide that."""
+
+
+class PolicyError(RegistryError):
+    """An alias move or publication the release policy does not allow (e.g. a rejected model to production)."""
+
+
+class RegistryMissingError(NotFoundError):
+    """No registry where one was expected (a mistyped --home or FLEET_HOME); nothing was created."""

@@ -3,17 +3,20 @@ blobs, and export a model with what a unit needs to check it."""
 
 from __future__ import annotations
 
+import sqlite3
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
 from pydantic import BaseModel, ConfigDict, computed_field
 
-from registry import db
+from registry import audit, db
 from registry.db import ModelRow, utc_now
 from registry.errors import IntegrityError, ManifestError, RegistryError, SignatureError
 from registry.fsutil import atomic_write_bytes
 from registry.manifest import Manifest, load_manifest, manifest_json
+from registry.policy import gate_state
 from registry.refs import ModelRef
 from registry.signing import verify_manifest_signature, verify_signed_artifact
 from registry.store import BlobStore
@@ -30,7 +33,7 @@ class Problem(BaseModel):
     model_config = ConfigDict(frozen=True)
 
     ref: str
-    what: Literal["manifest", "record", "signature", "blob"]
+    what: Literal["manifest", "record", "signature", "blob", "audit"]
     detail: str
 
 
@@ -39,6 +42,8 @@ class VerifyReport(BaseModel):
 
     checked: int
     problems: list[Problem]
+    events: int = 0
+    unchained_events: int = 0
 
     @computed_field  # type: ignore[prop-decorator]
     @property
@@ -64,6 +69,7 @@ class ExportResult(BaseModel):
     artifact: Path
     manifest: Path
     public_key: Path
+    gate: Literal["accepted", "rejected", "missing"] = "missing"
 
 
 def _record_mismatches(row: ModelRow, manifest: Manifest) -> list[str]:
@@ -103,14 +109,31 @@ def check_model(row: ModelRow, store: BlobStore, trusted: dict[str, Ed25519Publi
     return problems
 
 
-def verify_models(registry: Registry, ref: ModelRef | None = None) -> VerifyReport:
-    """Check every model version (or the one `ref` names) against its digest and signature."""
-    with registry.db.read() as conn:
-        rows = [db.resolve_row(conn, ref)] if ref is not None else db.list_models(conn)
+def _rows_named(conn: sqlite3.Connection, refs: Sequence[ModelRef]) -> list[ModelRow]:
+    """The rows the references name: `NAME` is every version of it, `NAME:V` and `NAME@A` one each."""
+    rows: dict[tuple[str, int], ModelRow] = {}
+    for ref in refs:
+        if ref.version is None and ref.alias is None:
+            db.resolve_row(conn, ref)  # NotFoundError (with suggestions) for an unknown name
+            found = [r for r in db.list_models(conn, ref.name) if r.name == ref.name]
+        else:
+            found = [db.resolve_row(conn, ref)]
+        rows.update({(r.name, r.version): r for r in found})
+    return list(rows.values())
+
+
+def verify_models(registry: Registry, refs: Sequence[ModelRef] | None = None) -> VerifyReport:
+    """Check model versions (every one, or those `refs` name) against digest, signature and record,
+    and the whole audit log: its hash chain and its agreement with the models and aliases."""
     trusted = registry.keys.trusted_keys()
+    with registry.db.read() as conn:
+        rows = db.list_models(conn) if refs is None else _rows_named(conn, refs)
+        events, legacy, chain = audit.check_audit_log(conn, trusted)
+        records = audit.check_records(conn)
     cache: dict[tuple[str, int], str | None] = {}
     problems = [p for row in rows for p in check_model(row, registry.store, trusted, cache)]
-    return VerifyReport(checked=len(rows), problems=problems)
+    problems += [Problem(ref="audit log", what="audit", detail=d) for d in chain + records]
+    return VerifyReport(checked=len(rows), problems=problems, events=events, unchained_events=legacy)
 
 
 def collect_garbage(registry: Registry, *, dry_run: bool, actor: str,
@@ -134,7 +157,8 @@ def collect_garbage(registry: Registry, *, dry_run: bool, actor: str,
         temp_removed = 0 if dry_run else registry.store.remove_stale_temp(temp_older_than_s)
         if removed and not dry_run:
             db.log_event(conn, at=utc_now(), actor=actor, action="gc",
-                         reason=f"removed {len(removed)} unreferenced blob(s), {freed} bytes")
+                         reason=f"removed {len(removed)} unreferenced blob(s), {freed} bytes",
+                         signer=registry.event_signer())
     return GcReport(dry_run=dry_run, removed=removed, bytes_freed=freed, kept=kept, temp_removed=temp_removed)
 
 
@@ -155,7 +179,8 @@ def export_model(registry: Registry, ref: ModelRef, directory: Path) -> ExportRe
     directory.mkdir(parents=True, exist_ok=True)
     result = ExportResult(ref=manifest.ref, artifact=directory / f"{stem}.onnx",
                           manifest=directory / f"{stem}.manifest.json",
-                          public_key=directory / f"registry-{manifest.signature.key_id}.pub")
+                          public_key=directory / f"registry-{manifest.signature.key_id}.pub",
+                          gate=gate_state(manifest))
     atomic_write_bytes(result.artifact, data)
     atomic_write_bytes(result.manifest, (manifest_json(manifest, indent=2) + "\n").encode("utf-8"))
     atomic_write_bytes(result.public_key, public_pem)

@@ -30,8 +30,8 @@ from pydantic import (
 from registry.errors import ManifestError, UnknownSchemaVersionError
 from registry.refs import UNIT_PREFIX, check_name
 
-SCHEMA_VERSION: Literal[1] = 1
-KNOWN_SCHEMA_VERSIONS = frozenset({SCHEMA_VERSION})
+SCHEMA_VERSION: Literal[2] = 2
+KNOWN_SCHEMA_VERSIONS = frozenset({1, SCHEMA_VERSION})  # 1: before the artifact contract existed
 SIGNING_CONTEXT = b"cobot-fleet/registry/manifest/v1\n"
 SCHEMA_DIR = Path(__file__).resolve().parent / "schemas"
 
@@ -99,10 +99,19 @@ class HyperParameters(_Strict):
     extra: JsonDict = Field(default_factory=dict)
 
 
+class ArtifactContract(_Strict):
+    """What the training side says the ONNX file is; the registry checks its metadata_props against it."""
+
+    model_version: str = Field(min_length=1, description="metadata_props model_version")
+    threshold: float = Field(gt=0, lt=1, description="alarm threshold on P(collision) it was accepted with")
+    input_layout: str = Field(min_length=1, description="metadata_props input_layout")
+    feature_version: str = Field(min_length=1, description="input version, e.g. ver4")
+
+
 class _Versioned(_Strict):
     """The schema version every persisted manifest carries first."""
 
-    schema_version: Literal[1] = SCHEMA_VERSION
+    schema_version: Literal[1, 2] = SCHEMA_VERSION
 
 
 class _TrainingSide(_Versioned):
@@ -115,6 +124,8 @@ class _TrainingSide(_Versioned):
     gate: JsonDict | None = Field(default=None, description="acceptance gate verdict with reasons")
     software: dict[str, str] = Field(default_factory=dict, description="package -> version that made it")
     description: str | None = None
+    contract: ArtifactContract | None = Field(
+        default=None, description="model version, threshold, input layout, feature version of the ONNX file")
 
     @field_validator("datasets")
     @classmethod
@@ -199,7 +210,8 @@ def signing_payload(manifest: Manifest) -> bytes:
 
     The manifest names the artifact's sha256 and size, so the signature binds both.
     """
-    return SIGNING_CONTEXT + canonical_json(manifest.model_dump(mode="json", exclude={"signature"}))
+    excluded = {"signature"} | ({"contract"} if manifest.contract is None else set())  # v1 payloads unchanged
+    return SIGNING_CONTEXT + canonical_json(manifest.model_dump(mode="json", exclude=excluded))
 
 
 def describe_validation_error(error: ValidationError) -> str:

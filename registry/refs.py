@@ -16,7 +16,7 @@ MAX_NAME_LENGTH = 128
 MAX_ALIAS_LENGTH = 64
 _SEGMENT = r"[A-Za-z0-9][A-Za-z0-9._-]*"
 NAME_PATTERN = rf"{_SEGMENT}(?:/{_SEGMENT})*"
-ALIAS_PATTERN = r"[A-Za-z][A-Za-z0-9_-]*"
+ALIAS_PATTERN = r"[a-z][a-z0-9_-]*"
 _NAME_RE = re.compile(NAME_PATTERN)
 _ALIAS_RE = re.compile(ALIAS_PATTERN)
 _VERSION_RE = re.compile(r"[1-9][0-9]{0,17}")
@@ -41,9 +41,12 @@ def check_alias(alias: str) -> str:
     """Return `alias` if it is a valid alias name, else raise InvalidReferenceError saying why."""
     if not isinstance(alias, str) or not alias:
         raise InvalidReferenceError("alias is empty")
+    if alias != alias.lower() and _ALIAS_RE.fullmatch(alias.lower()):
+        raise InvalidReferenceError(f"aliases are lower-case, so that 'Production' and 'production' cannot "
+                                    f"both exist: use {alias.lower()!r}, not {alias!r}")
     if len(alias) > MAX_ALIAS_LENGTH or not _ALIAS_RE.fullmatch(alias):
         raise InvalidReferenceError(
-            f"alias {alias!r} is not valid: a letter, then letters, digits, '_' or '-' "
+            f"alias {alias!r} is not valid: a lower-case letter, then lower-case letters, digits, '_' or '-' "
             f"(at most {MAX_ALIAS_LENGTH} characters; e.g. 'production', 'candidate')"
         )
     return alias

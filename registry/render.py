@@ -11,15 +11,19 @@ from typing import Any
 
 from rich.console import Console
 from rich.table import Table
+from rich.text import Text
 
 from registry.api import ModelSummary
 from registry.db import AuditEvent
 from registry.diff import ManifestDiff, flatten
 from registry.maintenance import GcReport, VerifyReport
 from registry.manifest import Manifest
+from registry.policy import gate_state
 
 SHORT_SHA = 12
 PIPED_WIDTH = 120
+#: bidirectional-text controls that can make a line read differently from what it holds
+_BIDI = frozenset("\u202a\u202b\u202c\u202d\u202e\u2066\u2067\u2068\u2069")
 
 
 def console() -> Console:
@@ -37,15 +41,36 @@ def when(value: datetime | str) -> str:
     return parsed.strftime("%Y-%m-%d %H:%M:%SZ")
 
 
-def cell(value: Any) -> str:
-    """Format one value for a table cell: '—' for missing, compact JSON for structures."""
+def printable(value: str) -> str:
+    """Return stored text as it should appear on a terminal: every character as it is, except control
+    and bidirectional-override characters, shown as `\\xNN` / `\\uNNNN` escapes (they would move the
+    cursor, recolour or reorder what a person reads)."""
+    out = []
+    for char in value:
+        code = ord(char)
+        if code < 0x20 or 0x7f <= code < 0xa0:
+            out.append(f"\\x{code:02x}")
+        elif char in _BIDI:
+            out.append(f"\\u{code:04x}")
+        else:
+            out.append(char)
+    return "".join(out)
+
+
+def text(value: Any) -> Text:
+    """A literal rich Text of a stored value: never parsed as markup or emoji codes."""
+    return Text(printable(value if isinstance(value, str) else str(value)))
+
+
+def cell(value: Any) -> Text:
+    """Format one value for a table cell: '—' for missing, compact JSON for structures (literal text)."""
     if value is None:
-        return "—"
+        return Text("—")
     if isinstance(value, float):
-        return f"{value:.6g}"
+        return Text(f"{value:.6g}")
     if isinstance(value, list | dict):
-        return json.dumps(value, sort_keys=True)
-    return str(value)
+        return text(json.dumps(value, sort_keys=True, ensure_ascii=False))
+    return text(value)
 
 
 def model_table(models: Iterable[ModelSummary]) -> Table:
@@ -58,8 +83,8 @@ def model_table(models: Iterable[ModelSummary]) -> Table:
         table.add_column(column, justify="right" if column == "ver" else "left",
                          no_wrap=column in ("name", "ver", "kind", "sha256", "published"))
     for m in models:
-        table.add_row(m.name, str(m.version), m.kind, ", ".join(m.aliases) or "—",
-                      m.sha256[:SHORT_SHA], when(m.published_at), m.published_by)
+        table.add_row(text(m.name), str(m.version), m.kind, text(", ".join(m.aliases) or "—"),
+                      m.sha256[:SHORT_SHA], when(m.published_at), text(m.published_by))
     return table
 
 
@@ -68,7 +93,7 @@ def _pairs_table(title: str, pairs: Mapping[str, Any]) -> Table:
     table.add_column("field", style="bold")
     table.add_column("value")
     for key, value in pairs.items():
-        table.add_row(key, cell(value))
+        table.add_row(text(key), cell(value))
     return table
 
 
@@ -84,7 +109,9 @@ def manifest_tables(manifest: Manifest, aliases: Mapping[str, int]) -> list[Tabl
                 "created": when(manifest.created_at), "sha256": manifest.artifact.sha256,
                 "bytes": manifest.artifact.size,
                 "signed by key": manifest.signature.key_id if manifest.signature else None,
-                "description": manifest.description}
+                "description": manifest.description, "gate verdict": gate_state(manifest)}
+    if manifest.contract is not None:
+        identity.update({f"contract {k}": v for k, v in manifest.contract.model_dump().items()})
     identity.update({f"onnx {key}": value for key, value in manifest.artifact.onnx_metadata.items()})
     hyper = manifest.hyperparameters.model_dump(mode="json")
     hyper.update({f"extra.{k}": v for k, v in hyper.pop("extra").items()})
@@ -95,7 +122,7 @@ def manifest_tables(manifest: Manifest, aliases: Mapping[str, int]) -> list[Tabl
         for column in ("name", "role", "rows", "sha256"):
             datasets.add_column(column)
         for d in manifest.datasets:
-            datasets.add_row(d.name, cell(d.role), cell(d.rows), d.sha256[:SHORT_SHA])
+            datasets.add_row(text(d.name), cell(d.role), cell(d.rows), d.sha256[:SHORT_SHA])
         tables.append(datasets)
     else:
         tables.append("Datasets: none recorded")
@@ -111,25 +138,24 @@ def _section(title: str, pairs: Mapping[str, Any]) -> Table | str:
 
 def diff_table(result: ManifestDiff, *, show_all: bool) -> Table:
     """Table of the fields that differ between A and B (all fields with `show_all`)."""
-    table = Table(title=f"{result.a}  vs  {result.b}")
+    table = Table(title=text(f"{result.a}  vs  {result.b}"))
     for column in ("section", "key", "A", "B", "Δ (B−A)"):
         table.add_column(column, no_wrap=column in ("section", "key"))
     for e in result.entries if show_all else result.changes:
-        mark = "" if e.changed else "[dim]"
-        table.add_row(e.section, f"{mark}{e.key}", cell(e.a), cell(e.b),
+        table.add_row(e.section, Text(printable(e.key), style="" if e.changed else "dim"), cell(e.a), cell(e.b),
                       "" if e.delta is None or not e.changed else f"{e.delta:+.6g}")
     return table
 
 
 def events_table(title: str, events: Iterable[AuditEvent]) -> Table:
     """Table of audit-log entries: when, who, what, model/alias, from → to, why."""
-    table = Table(title=title)
+    table = Table(title=text(title))
     for column in ("#", "when", "who", "action", "target", "from", "to", "reason"):
         table.add_column(column, no_wrap=column in ("#", "when", "action", "target"))
     for e in events:
         target = f"{e.name}@{e.alias}" if e.alias else (e.name or "—")
-        table.add_row(str(e.id), when(e.at), e.actor, e.action, target, cell(e.from_version),
-                      cell(e.to_version), e.reason or "—")
+        table.add_row(str(e.id), when(e.at), text(e.actor), e.action, text(target), cell(e.from_version),
+                      cell(e.to_version), text(e.reason or "—"))
     return table
 
 
@@ -139,12 +165,14 @@ def verify_table(report: VerifyReport) -> Table:
     for column in ("model", "what", "problem"):
         table.add_column(column, no_wrap=column != "problem")
     for p in report.problems:
-        table.add_row(p.ref, p.what, p.detail)
+        table.add_row(text(p.ref), p.what, text(p.detail))
     return table
 
 
 def gc_summary(report: GcReport) -> str:
     """One line saying what gc removed (or would remove)."""
-    verb = "would remove" if report.dry_run else "removed"
-    return (f"gc {verb} {len(report.removed)} unreferenced blob(s), {report.bytes_freed} bytes; "
+    if report.dry_run:
+        return (f"gc --dry-run: would remove {len(report.removed)} unreferenced blob(s), {report.bytes_freed} "
+                f"bytes; would keep {report.kept} referenced blob(s); nothing was removed")
+    return (f"gc removed {len(report.removed)} unreferenced blob(s), {report.bytes_freed} bytes; "
             f"kept {report.kept} referenced blob(s); {report.temp_removed} stale temp file(s) removed")

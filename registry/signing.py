@@ -58,6 +58,11 @@ def sign_manifest(manifest: Manifest, private_key: Ed25519PrivateKey) -> Manifes
     return manifest.model_copy(update={"signature": signature})
 
 
+def sign_bytes(private_key: Ed25519PrivateKey, payload: bytes) -> tuple[str, str]:
+    """Sign `payload` with the registry key; return (key id, base64 signature)."""
+    return key_id(private_key.public_key()), base64.b64encode(private_key.sign(payload)).decode()
+
+
 def verify_manifest_signature(
     manifest: Manifest, trusted: Mapping[str, Ed25519PublicKey] | Ed25519PublicKey
 ) -> None:

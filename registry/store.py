@@ -199,9 +199,12 @@ class LocalBlobStore(BlobStore):
             return None
 
     def delete(self, digest: str) -> None:
-        """Remove a blob file (no error if already gone)."""
+        """Remove a blob file (no error if already gone), and its shard folder once it is empty."""
+        path = self.path_of(digest)
         with contextlib.suppress(FileNotFoundError):
-            self.path_of(digest).unlink()
+            path.unlink()
+        with contextlib.suppress(OSError):  # not empty (another blob, or a publish racing in): keep it
+            path.parent.rmdir()
 
     def digests(self) -> Iterator[str]:
         """Yield the digest of every blob file."""
@@ -238,9 +241,15 @@ class LocalBlobStore(BlobStore):
 
     def _publish_temp(self, temp: str, digest: str) -> None:
         final = self.path_of(digest)
-        final.parent.mkdir(parents=True, exist_ok=True)
         os.chmod(temp, 0o444)
-        os.replace(temp, final)
+        for attempt in range(3):  # a gc may remove the empty shard folder between mkdir and rename
+            final.parent.mkdir(parents=True, exist_ok=True)
+            try:
+                os.replace(temp, final)
+                break
+            except FileNotFoundError:
+                if attempt == 2 or not os.path.exists(temp):
+                    raise
         fsync_directory(final.parent)
 
     def _discard_temp(self, temp: str) -> None:

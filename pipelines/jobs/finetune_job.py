@@ -361,10 +361,10 @@ def _write_outputs(ctx: _Context, result: FinetuneResult) -> None:
 def manifest_extra(result: FinetuneResult, spec: FinetuneJobSpec, parent: tuple[str, int] | None = None) -> dict:
     """Return the training side of the registry manifest (registry ManifestExtra, schema 1) as JSON data."""
     job = json.loads((spec.out / "job.json").read_text())
-    datasets = [{"name": name, "sha256": h, "role": role}
+    datasets = [{"name": f"{name}/{role}/{h[:12]}", "sha256": h, "role": role}  # one unique name per recording
                 for name, roles in (("target-free-motion", job["hashes"]["target"]),
                                     ("source-collisions", job["hashes"]["source"]))
-                for role, hashes in roles.items() for h in hashes]
+                for role, hashes in roles.items() for h in dict.fromkeys(hashes)]
     metrics = {"df": result.holdout_source.missed, "events": result.holdout_source.events,
                "dd_mean_ms": result.holdout_source.detection_delay_ms.mean,
                "dd_p95_ms": result.holdout_source.detection_delay_ms.p95,

@@ -25,8 +25,12 @@ import pytest  # noqa: E402
 from registry.api import Registry  # noqa: E402
 from registry.manifest import ManifestExtra, load_manifest_extra  # noqa: E402
 
+#: ONNX metadata every test model carries (what the release policy requires of a unit model)
+LAYOUT = "[batch, 6 joints, 5 steps x F features]"
 
-def make_onnx(seed: int, *, version: str | None = None) -> bytes:
+
+def make_onnx(seed: int, *, version: str | None = None, threshold: str = "0.99",
+              props: dict[str, str] | None = None) -> bytes:
     """Return a valid single-file ONNX model y = x + w whose bytes differ per seed."""
     weight = oh.make_tensor("w", onnx.TensorProto.FLOAT, [6], [float(seed + i) for i in range(6)])
     graph = oh.make_graph(
@@ -34,8 +38,9 @@ def make_onnx(seed: int, *, version: str | None = None) -> bytes:
         [oh.make_tensor_value_info("x", onnx.TensorProto.FLOAT, [6])],
         [oh.make_tensor_value_info("y", onnx.TensorProto.FLOAT, [6])], initializer=[weight])
     model = oh.make_model(graph, opset_imports=[oh.make_opsetid("", 17)])
-    oh.set_model_props(model, {"model_version": version or str(seed), "threshold": "0.99",
-                               "feature_version": "Ver4"})
+    oh.set_model_props(model, {"model_version": version or str(seed), "threshold": threshold,
+                               "feature_version": "ver4", "input_layout": LAYOUT, "cf_ms": "3.0",
+                               "training_data_sha256": "[]", "detector": "mnn", **(props or {})})
     onnx.checker.check_model(model)
     return model.SerializeToString()
 
@@ -56,7 +61,7 @@ def extra_for(r_col: float, dd_mean_ms: float, *, parent: tuple[str, int] | None
         "hyperparameters": {"r_col": r_col, "learning_rate": 2e-6, "epochs": 50, "seed": 7,
                             "extra": {"batch_size": 1000}},
         "metrics": {"dd_mean_ms": dd_mean_ms, "df": 0, "fpn_per_h": 4.0},
-        "gate": {"passed": passed, "reasons": [] if passed else ["fpn_upper_bound 12.1 > 10"]},
+        "gate": {"accepted": passed, "reasons": [] if passed else ["fpn_upper_bound 12.1 > 10"]},
         "software": {"torch": "2.13.0"},
     })
 
@@ -69,7 +74,7 @@ def manifest_dict(**changes: object) -> dict[str, object]:
         "parent": {"name": "mnn-ur5", "version": 2},
         "datasets": [{"name": "target-free-motion", "sha256": "cd" * 32, "rows": 360000}],
         "hyperparameters": {"r_col": 0.025, "learning_rate": 2e-6, "epochs": 50, "seed": 7},
-        "metrics": {"dd_mean_ms": 12.7, "df": 0}, "gate": {"passed": True},
+        "metrics": {"dd_mean_ms": 12.7, "df": 0}, "gate": {"accepted": True},
     }
     base.update(changes)
     return base

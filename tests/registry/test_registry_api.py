@@ -16,9 +16,10 @@ from registry.api import Registry
 from registry.errors import AliasHistoryError, IntegrityError, ManifestError, NotFoundError, SigningKeyError
 from registry.home import resolve_home
 from registry.maintenance import verify_export
-from registry.manifest import ManifestExtra
+from registry.manifest import ArtifactContract, ManifestExtra
 from registry.store import LocalBlobStore
 
+LAYOUT = "[batch, 6 joints, 5 steps x F features]"  # as tests/registry/conftest.py writes it
 Onnx = Callable[..., bytes]
 Extra = Callable[..., ManifestExtra]
 REPO = Path(__file__).resolve().parents[2]
@@ -65,8 +66,11 @@ def test_unit_model_records_lineage_and_training_fields(registry: Registry, onnx
     assert unit.hyperparameters == extra.hyperparameters
     assert unit.datasets == extra.datasets and unit.metrics == extra.metrics and unit.gate == extra.gate
     assert unit.software["torch"] == "2.13.0" and "cryptography" in unit.software
-    assert unit.artifact.onnx_metadata == {"model_version": "5", "threshold": "0.99",
-                                           "feature_version": "Ver4"}
+    assert unit.artifact.onnx_metadata == {"model_version": "5", "threshold": "0.99", "feature_version": "ver4",
+                                           "input_layout": LAYOUT, "cf_ms": "3.0", "training_data_sha256": "[]",
+                                           "detector": "mnn"}
+    assert unit.contract == ArtifactContract(model_version="5", threshold=0.99, input_layout=LAYOUT,
+                                             feature_version="ver4")
     assert registry.resolve("unit/UR5-0042:1") == unit
 
 
@@ -116,13 +120,14 @@ def test_lookups_that_fail_say_what_exists(registry: Registry, onnx_bytes: Onnx)
         registry.resolve("mnn-ur5@production")
 
 
-def test_every_alias_move_is_logged_with_who_when_from_to_why(registry: Registry, onnx_bytes: Onnx) -> None:
+def test_every_alias_move_is_logged_with_who_when_from_to_why(registry: Registry, onnx_bytes: Onnx,
+                                                             training_extra: Extra) -> None:
     for i in range(2):
-        registry.publish(onnx_bytes(i), name="unit/SN7", kind="unit", serial="SN7")
+        registry.publish(onnx_bytes(i), name="unit/SN7", kind="unit", serial="SN7",
+                         extra=training_extra(0.025, 12.0))
     first = registry.set_alias("unit/SN7:1", "candidate", actor="worker", reason="passed gates")
-    second = registry.set_alias("unit/SN7:2", "candidate", actor="alice", reason="retrained")
-    again = registry.set_alias("unit/SN7:2", "candidate", actor="bob", reason="duplicate ack")
-    assert again == second
+    registry.set_alias("unit/SN7:2", "candidate", actor="alice", reason="retrained")
+    assert registry.set_alias("unit/SN7:2", "candidate", actor="bob", reason="duplicate ack") is None
     moves = registry.history("unit/SN7@candidate")
     assert [(m.actor, m.action, m.from_version, m.to_version, m.reason) for m in moves] == [
         ("worker", "set_alias", None, 1, "passed gates"), ("alice", "set_alias", 1, 2, "retrained")]
@@ -158,7 +163,8 @@ def test_rollback_of_an_alias_never_set(registry: Registry, onnx_bytes: Onnx) ->
 
 
 def test_gc_removes_only_unreferenced_blobs(registry: Registry, onnx_bytes: Onnx) -> None:
-    kept = [registry.publish(onnx_bytes(i % 2), name="mnn-ur5", kind="baseline") for i in range(3)]
+    kept = [registry.publish(onnx_bytes(i % 2), name=("mnn-ur5", "mnn-m0609")[i // 2], kind="baseline")
+            for i in range(3)]
     orphan = registry.store.put_bytes(b"left behind by a crashed publish")
     dry = registry.gc(dry_run=True, actor="qe")
     assert (dry.removed, dry.kept, dry.bytes_freed) == ([orphan.sha256], 2, orphan.size)
@@ -192,16 +198,16 @@ def test_a_gc_between_blob_write_and_commit_cannot_orphan_the_new_model(
 
 def test_verify_names_a_tampered_blob(registry: Registry, onnx_bytes: Onnx) -> None:
     a = registry.publish(onnx_bytes(0), name="mnn-ur5", kind="baseline")
-    registry.publish(onnx_bytes(0), name="mnn-ur5", kind="baseline")
+    registry.publish(onnx_bytes(0), name="mnn-m0609", kind="baseline")  # the same bytes, another name
     registry.publish(onnx_bytes(1), name="mnn-ur5", kind="baseline")
     _tamper_blob(registry, a.artifact.sha256, b"\x00" * a.artifact.size)
     report = registry.verify()
     assert report.checked == 3 and not report.ok
-    assert [(p.ref, p.what) for p in report.problems] == [("mnn-ur5:1", "blob"), ("mnn-ur5:2", "blob")]
+    assert [(p.ref, p.what) for p in report.problems] == [("mnn-m0609:1", "blob"), ("mnn-ur5:1", "blob")]
     assert f"blob {a.artifact.sha256}: content hashes to" in report.problems[0].detail
     with pytest.raises(IntegrityError, match="altered or corrupted"):
         registry.read_artifact("mnn-ur5:1")
-    assert registry.verify("mnn-ur5:3").ok
+    assert registry.verify("mnn-ur5:2").ok
 
 
 def test_verify_names_a_tampered_manifest(registry: Registry, onnx_bytes: Onnx,
@@ -221,8 +227,10 @@ def test_verify_names_a_record_that_disagrees_with_its_manifest(registry: Regist
     other = registry.publish(onnx_bytes(1), name="mnn-ur5", kind="baseline")
     _sql(registry, "UPDATE models SET artifact_sha256 = ? WHERE version = 1", other.artifact.sha256)
     problems = registry.verify("mnn-ur5:1").problems
-    assert [p.what for p in problems] == ["record"]
+    assert [p.what for p in problems] == ["record", "audit"]
     assert problems[0].detail.startswith(f"artifact sha256: record says '{other.artifact.sha256}'")
+    assert problems[1].detail == (f"mnn-ur5:1: artifact {other.artifact.sha256[:12]} is not the one its "
+                                  "publish event names")
 
 
 def test_verify_names_a_stored_manifest_of_unknown_schema(registry: Registry, onnx_bytes: Onnx) -> None:
@@ -258,7 +266,7 @@ def test_diff_shows_hyperparameters_datasets_metrics_and_gates(registry: Registr
     changes = {(e.section, e.key): (e.a, e.b, e.delta) for e in result.changes}
     assert changes[("hyperparameters", "r_col")] == (0.025, 0.1, pytest.approx(0.075))
     assert changes[("metrics", "dd_mean_ms")] == (12.7, 10.2, pytest.approx(-2.5))
-    assert changes[("gate", "passed")] == (True, False, None)
+    assert changes[("gate", "accepted")] == (True, False, None)
     assert changes[("model", "version")] == (1, 2, 1.0)
     assert not any(section == "datasets" for section, _ in changes)
 
@@ -289,17 +297,20 @@ def test_registry_imports_neither_fleet_nor_pipelines_nor_onnx() -> None:
     assert result.stdout.strip() == "[]"
 
 
-def test_publish_works_where_onnx_is_not_installed(tmp_path: Path, onnx_bytes: Onnx) -> None:
+def test_publish_where_onnx_is_not_installed_is_refused_not_unchecked(tmp_path: Path, onnx_bytes: Onnx) -> None:
     artifact = tmp_path / "m.onnx"
     artifact.write_bytes(onnx_bytes(0))
     code = ("import sys; sys.modules['onnx'] = None\n"
-            "from pathlib import Path\nfrom registry.api import Registry\n"
+            "from pathlib import Path\nfrom registry.api import Registry\nfrom registry.errors import ArtifactError\n"
             f"reg = Registry(Path({str(tmp_path / 'reg')!r})); reg.keygen()\n"
-            f"m = reg.publish(Path({str(artifact)!r}), name='mnn-ur5', kind='baseline')\n"
-            "print(m.artifact.onnx_metadata, reg.verify().ok)")
+            "try:\n"
+            f"    reg.publish(Path({str(artifact)!r}), name='mnn-ur5', kind='baseline')\n"
+            "except ArtifactError as exc:\n    print(exc)\n"
+            "print(len(reg.list_models()))")
     result = _run_python(code)
     assert result.returncode == 0, result.stderr
-    assert result.stdout.strip() == "{} True"
+    assert result.stdout.splitlines() == [f"cannot check {artifact}: onnx and onnxruntime are needed to "
+                                          "publish a model (pip install onnx onnxruntime)", "0"]
 
 
 def test_public_api_is_explicit() -> None:

@@ -68,7 +68,8 @@ def test_end_to_end_from_help_to_rollback(cli: Cli, tmp_path: Path, onnx_bytes: 
                     "--serial", "UR5-0042", "--manifest", str(files["extra2"]))
     assert (v1["version"], v2["version"], unit["version"]) == (1, 2, 1)
     assert unit["parent"] == {"name": "mnn-ur5", "version": 1} and v1["metrics"]["dd_mean_ms"] == 12.7
-    assert "Published mnn-ur5:3" in cli("publish", str(files["m1"]), "--name", "mnn-ur5", "--kind",
+    (tmp_path / "m3.onnx").write_bytes(onnx_bytes(3))
+    assert "Published mnn-ur5:3" in cli("publish", str(tmp_path / "m3.onnx"), "--name", "mnn-ur5", "--kind",
                                         "baseline").stdout
 
     listed = cli.json("list")
@@ -100,11 +101,11 @@ def test_end_to_end_from_help_to_rollback(cli: Cli, tmp_path: Path, onnx_bytes: 
         ("bob", "rollback", 1, "FPn too high on SN12")]
     assert "rollback" in cli("history", "mnn-ur5@production").stdout
 
-    assert cli.json("verify") == {"checked": 4, "problems": [], "ok": True}
+    assert cli.json("verify") == {"checked": 4, "problems": [], "events": 8, "unchained_events": 0, "ok": True}
     assert "OK: 4 model version(s) verified" in cli("verify").stdout
     exported = cli.json("export", "unit/UR5-0042:1", str(tmp_path / "out"))
     assert Path(exported["artifact"]).read_bytes() == onnx_bytes(2)
-    assert cli.json("gc") == {"dry_run": False, "removed": [], "bytes_freed": 0, "kept": 3, "temp_removed": 0}
+    assert cli.json("gc") == {"dry_run": False, "removed": [], "bytes_freed": 0, "kept": 4, "temp_removed": 0}
 
 
 def test_a_tampered_blob_fails_verify_with_exit_code_3(cli: Cli, tmp_path: Path, onnx_bytes: Onnx) -> None:
@@ -124,13 +125,13 @@ def test_a_tampered_blob_fails_verify_with_exit_code_3(cli: Cli, tmp_path: Path,
 
 def test_errors_are_one_line_messages_and_json_documents(cli: Cli, tmp_path: Path, onnx_bytes: Onnx) -> None:
     (tmp_path / "m.onnx").write_bytes(onnx_bytes(0))
-    (tmp_path / "future.json").write_text(json.dumps({"schema_version": 2, "metrics": {}}))
+    (tmp_path / "future.json").write_text(json.dumps({"schema_version": 3, "metrics": {}}))
     cli("keygen")
     assert "already exists" in cli("keygen", code=EXIT_ERROR).stderr
     refused = cli.json("publish", str(tmp_path / "m.onnx"), "--name", "mnn-ur5", "--kind", "baseline",
                        "--manifest", str(tmp_path / "future.json"), code=EXIT_ERROR)
     assert refused["ok"] is False and refused["error"]["type"] == "UnknownSchemaVersionError"
-    assert "future.json: extra manifest has schema_version 2" in refused["error"]["message"]
+    assert "future.json: extra manifest has schema_version 3" in refused["error"]["message"]
     missing = cli("show", "mnn-ur5", code=EXIT_ERROR)
     assert missing.stderr.strip() == "error: no model named 'mnn-ur5' in the registry"
     assert missing.stdout == ""

@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -17,7 +18,21 @@ from registry.maintenance import collect_garbage
 
 REPO = Path(__file__).resolve().parents[2]
 
-PUBLISHER = """
+ONNX_MAKER = """
+import onnx, onnx.helper as oh
+def make_onnx(label):  # a real single-file ONNX model whose weights (and bytes) depend on `label`
+    values = [float(b) for b in label.encode()] * 50
+    w = oh.make_tensor("w", onnx.TensorProto.FLOAT, [len(values)], values)
+    graph = oh.make_graph([oh.make_node("Add", ["x", "w"], ["y"])], "g",
+                          [oh.make_tensor_value_info("x", onnx.TensorProto.FLOAT, [len(values)])],
+                          [oh.make_tensor_value_info("y", onnx.TensorProto.FLOAT, [len(values)])], initializer=[w])
+    model = oh.make_model(graph, opset_imports=[oh.make_opsetid("", 17)])
+    oh.set_model_props(model, {"model_version": label, "threshold": "0.99", "feature_version": "ver4",
+                               "input_layout": "[batch, 6, 5 x F]"})
+    return model.SerializeToString()
+"""
+
+PUBLISHER = ONNX_MAKER + """
 import sys, time
 from pathlib import Path
 import registry.db as db
@@ -32,14 +47,17 @@ db.next_version = slow_next_version
 reg = Registry(root)
 while not go.exists():
     time.sleep(0.002)
-versions = [reg.publish(f"{tag}-{i}".encode() * 5000, name="mnn-ur5", kind="baseline", actor=tag).version
+from registry.errors import DuplicateArtifactError
+versions = [reg.publish(make_onnx(f"{tag}-{i}"), name="mnn-ur5", kind="baseline", actor=tag).version
             for i in range(count)]
-shared = b"same bytes from everyone" * 100
-versions.append(reg.publish(shared, name="mnn-ur5", kind="baseline", actor=tag).version)
+try:  # both publish the same bytes: exactly one gets a version, the other is told it exists
+    versions.append(reg.publish(make_onnx("shared"), name="mnn-ur5", kind="baseline", actor=tag).version)
+except DuplicateArtifactError:
+    pass
 print(" ".join(map(str, versions)))
 """
 
-CRASHER = """
+CRASHER = ONNX_MAKER + """
 import os, signal, sys
 from pathlib import Path
 import registry.db as db
@@ -56,14 +74,19 @@ if point == "mid_blob_write":  # the temp file is complete, the rename never hap
 elif point == "after_blob_write":  # blob in place, the metadata transaction has just begun
     db.next_version = lambda conn, name: die()
 elif point == "before_commit":  # model row inserted inside the transaction, COMMIT never runs
-    def log_then_die(conn, **fields):
+    def log_then_die(conn, **fields):  # noqa: ARG001
         print("rows inside the transaction:", conn.execute("SELECT count(*) FROM models").fetchone()[0])
         die()
     db.log_event = log_then_die
 reg = Registry(root)
-reg.publish(b"a model that never lands" * 1000, name="mnn-ur5", kind="baseline")
+reg.publish(make_onnx("a model that never lands"), name="mnn-ur5", kind="baseline")
 print("survived")
 """
+
+
+_MAKER: dict[str, Callable[[str], bytes]] = {}
+exec(ONNX_MAKER, _MAKER)  # noqa: S102 - the same make_onnx here as in the child processes
+make_onnx = _MAKER["make_onnx"]
 
 
 def _spawn(code: str, *args: str) -> subprocess.Popen[str]:
@@ -80,19 +103,19 @@ def test_two_processes_publishing_at_once_get_distinct_versions(tmp_path: Path) 
     outputs = [w.communicate(timeout=120) for w in workers]
     assert [w.returncode for w in workers] == [0, 0], [err for _, err in outputs]
     versions = [list(map(int, out.split())) for out, _ in outputs]
-    assert sorted(versions[0] + versions[1]) == list(range(1, 2 * (count + 1) + 1))
-    assert all(v == sorted(v) for v in versions)
+    assert sorted(versions[0] + versions[1]) == list(range(1, 2 * count + 2))
+    assert all(v == sorted(v) for v in versions) and sorted(map(len, versions)) == [count, count + 1]
     with Registry(root) as reg:
         report = reg.verify()
-        assert report.ok and report.checked == 2 * (count + 1), report.problems
+        assert report.ok and report.checked == 2 * count + 1, report.problems
         for tag, mine in zip(("station-a", "station-b"), versions, strict=True):
             for i, version in enumerate(mine[:-1]):
                 manifest = reg.resolve(f"mnn-ur5:{version}")
-                expected = f"{tag}-{i}".encode() * 5000
+                expected = make_onnx(f"{tag}-{i}")
                 assert manifest.artifact.sha256 == hashlib.sha256(expected).hexdigest()
                 assert reg.read_artifact(manifest.ref) == expected
         assert len(list(reg.store.digests())) == 2 * count + 1
-        assert [e.action for e in reg.audit_log()].count("publish") == 2 * (count + 1)
+        assert [e.action for e in reg.audit_log()].count("publish") == 2 * count + 1
 
 
 @pytest.mark.parametrize("point", ["mid_blob_write", "after_blob_write", "before_commit"])
@@ -119,4 +142,4 @@ def test_a_publisher_killed_mid_publish_leaves_nothing_half_visible(tmp_path: Pa
         assert gc.removed == orphans
         assert gc.temp_removed == (1 if point == "mid_blob_write" else 0)
         assert list(reg.store.digests()) == [] and os.listdir(root / "tmp") == []
-        assert reg.publish(b"the retry", name="mnn-ur5", kind="baseline").version == 1
+        assert reg.publish(make_onnx("the retry"), name="mnn-ur5", kind="baseline").version == 1

@@ -30,16 +30,23 @@ def test_a_full_manifest_loads_and_normalizes_time_to_utc(manifest_fields: Field
     assert manifest.hyperparameters.r_col == 0.025
 
 
-@pytest.mark.parametrize("version", [2, 0, 99, "1", True])
+@pytest.mark.parametrize("version", [3, 0, 99, "1", True])
 def test_unknown_schema_version_is_refused_with_a_specific_error(version: object,
                                                                 manifest_fields: Fields) -> None:
-    with pytest.raises(UnknownSchemaVersionError, match=f"schema_version {version!r}.*it reads 1"):
+    with pytest.raises(UnknownSchemaVersionError, match=f"schema_version {version!r}.*it reads 1, 2"):
         load_manifest(manifest_fields(schema_version=version))
 
 
 def test_unknown_schema_version_of_an_extra_manifest_is_refused() -> None:
-    with pytest.raises(UnknownSchemaVersionError, match="extra manifest has schema_version 2"):
-        load_manifest_extra({"schema_version": 2, "metrics": {}})
+    with pytest.raises(UnknownSchemaVersionError, match="extra manifest has schema_version 3"):
+        load_manifest_extra({"schema_version": 3, "metrics": {}})
+
+
+def test_a_version_1_manifest_keeps_the_signing_payload_it_was_signed_with(manifest_fields: Fields) -> None:
+    """Manifests signed before the artifact contract existed must still verify: no new key in the payload."""
+    manifest = load_manifest(manifest_fields())
+    assert manifest.schema_version == 1 and manifest.contract is None
+    assert b'"contract"' not in signing_payload(manifest)
 
 
 def test_missing_schema_version_is_refused(manifest_fields: Fields) -> None:
@@ -102,4 +109,4 @@ def test_committed_json_schemas_match_the_models() -> None:
     for filename, schema in json_schemas().items():
         committed = json.loads((SCHEMA_DIR / filename).read_text(encoding="utf-8"))
         assert committed == schema, f"{filename} is stale: run python -m registry.manifest"
-    assert Manifest.model_json_schema()["properties"]["schema_version"]["const"] == 1
+    assert Manifest.model_json_schema()["properties"]["schema_version"]["enum"] == [1, 2]
