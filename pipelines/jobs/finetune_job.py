@@ -10,6 +10,7 @@ verdict, resolved config, tries and curves are always written.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import shutil
 from pathlib import Path
@@ -355,7 +356,17 @@ def _write_outputs(ctx: _Context, result: FinetuneResult) -> None:
         "split_minutes": {"target": describe(ctx.target), "source": describe(ctx.source)},
         "hashes": {"target": ctx.target.hashes(), "source": ctx.source.hashes()},
         "tries": [t.model_dump() for t in result.tries], "reference": result.reference,
-        "threshold": result.threshold, "collision_ratio": result.collision_ratio})
+        "threshold": result.threshold, "collision_ratio": result.collision_ratio,
+        "target_files": [{"path": str(p), "sha256": _file_sha256(p)} for p in ctx.spec.target]})
+
+
+def _file_sha256(path: Path) -> str:
+    """Return the hex sha256 of a file's bytes (the upload's hash, as the unit sent it)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def manifest_extra(result: FinetuneResult, spec: FinetuneJobSpec, parent: tuple[str, int] | None = None) -> dict:
@@ -365,6 +376,8 @@ def manifest_extra(result: FinetuneResult, spec: FinetuneJobSpec, parent: tuple[
                 for name, roles in (("target-free-motion", job["hashes"]["target"]),
                                     ("source-collisions", job["hashes"]["source"]))
                 for role, hashes in roles.items() for h in dict.fromkeys(hashes)]
+    datasets += [{"name": f"upload/{f['sha256'][:12]}", "sha256": f["sha256"], "role": "upload", "uri": f["path"]}
+                 for f in job.get("target_files", [])]  # the files as uploaded, by file hash
     metrics = {"df": result.holdout_source.missed, "events": result.holdout_source.events,
                "dd_mean_ms": result.holdout_source.detection_delay_ms.mean,
                "dd_p95_ms": result.holdout_source.detection_delay_ms.p95,

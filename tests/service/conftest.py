@@ -58,3 +58,24 @@ def tiny_fleet(tmp_path_factory) -> TinyFleet:
     from pipelines.acceptance.gates import DEFAULT_GATES_FILE
 
     return TinyFleet(root, baseline, pool, upload, lenient, DEFAULT_GATES_FILE)
+
+
+@pytest.fixture
+def fleet_home(tiny_fleet: TinyFleet, tmp_path: Path) -> Path:
+    """A FLEET_HOME whose registry has a signing key and the tiny baseline as mnn-ur5@production."""
+    from fleet.publish import publish_baseline
+    from pipelines.data.recording import read_recording
+    from pipelines.export import export_detector
+    from pipelines.models import load_detector
+    from registry.api import Registry
+
+    home = tmp_path / "home"
+    onnx = tiny_fleet.root / "baseline.onnx"
+    if not onnx.exists():
+        export_detector(load_detector(tiny_fleet.baseline_dir), onnx, [read_recording(tiny_fleet.upload)],
+                        model_version="baseline", threshold=0.99, cf_ms=3, training_data_sha256=[])
+    with Registry.open_home(home) as reg:
+        reg.keygen(actor="test")
+        publish_baseline(reg, onnx, tiny_fleet.baseline_dir, name="mnn-ur5", actor="test", training_data_sha256=[],
+                         model_version="baseline", threshold=0.99, alias="production", reason="test baseline")
+    return home

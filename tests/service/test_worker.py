@@ -62,3 +62,28 @@ def test_a_job_that_cannot_run_ends_failed_with_the_error(tiny_fleet, tmp_path: 
     assert "no-such-baseline" in outcome.reasons[0]
     assert queue.get(job.job_id).state == "failed"
     assert [e.to_state for e in queue.events(job.job_id)] == ["queued", "running", "failed"]
+
+
+def test_an_accepted_job_is_published_signed_with_lineage_to_the_baseline(tiny_fleet, fleet_home: Path):
+    from registry.api import Registry
+
+    queue, job = claimed(fleet_home, tiny_fleet.upload)
+    outcome = run_job(job, home=fleet_home, baseline_ref="mnn-ur5@production",
+                      source_collisions=tiny_fleet.source_collisions, gates=tiny_fleet.lenient_gates,
+                      baseline_dir=tiny_fleet.baseline_dir, params=PARAMS, queue=queue, worker="test-worker",
+                      actor="fleet-service")
+    assert outcome.state == "published", outcome.reasons
+    assert outcome.model is not None and (outcome.model.name, outcome.model.version) == ("unit/UR5-T1", 1)
+    assert outcome.model.parent == "mnn-ur5:1"
+    stored = queue.get(job.job_id)
+    assert stored.state == "published" and stored.info["model"]["sha256"] == outcome.model.sha256
+    with Registry.open_home(fleet_home) as reg:
+        manifest = reg.resolve("unit/UR5-T1@candidate")
+        assert manifest.version == 1 and manifest.serial == "UR5-T1"
+        assert (manifest.parent.name, manifest.parent.version) == ("mnn-ur5", 1)
+        assert manifest.signature is not None and manifest.artifact.sha256 == outcome.model.sha256
+        assert manifest.gate["accepted"] is True
+        uploads = [d for d in manifest.datasets if d.role == "upload"]
+        assert [(d.sha256, d.uri) for d in uploads] == [(file_sha(tiny_fleet.upload), str(tiny_fleet.upload))]
+        assert reg.verify().ok
+    assert [e.to_state for e in queue.events(job.job_id)] == ["queued", "running", "gated", "published"]
