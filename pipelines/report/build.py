@@ -112,10 +112,11 @@ def gate_rows(verdict: GateVerdict) -> list[GateRow]:
 
 
 def _flag_words(verdict: UnitVerdict) -> str:
-    if verdict.health is None or not verdict.health.flagged:
+    health = verdict.health
+    if health is None or not health.flagged:
         return ""
-    joints = [f"joint {j.joint}" + (f" ({j.reason})" if j.reason else "") for j in verdict.health.joints if j.flagged]
-    return " Unit health is flagged for a person to check: " + ("; ".join(joints) or "see the health section") + "."
+    said = "; ".join(health.reasons) or ", ".join(f"joint {j.joint}" for j in health.joints if j.flagged)
+    return f" Unit health is flagged for a person to check: {said}."
 
 
 def headline(verdict: UnitVerdict, gates: GateVerdict | None, detection: Detection | None) -> Headline:
@@ -187,8 +188,11 @@ def _gates_sha256(gates: dict[str, Any]) -> str:
 
 
 def _datasets(job: dict[str, Any]) -> dict[str, list[str]]:
-    return {f"{who}/{role}": hashes for who, roles in job["hashes"].items() for role, hashes in roles.items()
-            if hashes}
+    found = {f"{who}/{role}": hashes for who, roles in job["hashes"].items() for role, hashes in roles.items()
+             if hashes}
+    if job.get("target_files"):  # the upload's files as the unit sent them (file sha256, not content)
+        found["upload/files"] = [f["sha256"] for f in job["target_files"]]
+    return found
 
 
 def provenance(verdict: UnitVerdict, files: JobFiles | None, lineage: Lineage | None) -> Provenance:

@@ -25,7 +25,8 @@ ALARM, OK, FLEET = "#c0392b", "#1f6f8b", "#9aa5ad"
 def _svg(fig: Figure) -> str:
     buf = io.StringIO()
     with matplotlib.rc_context(_STYLE):
-        fig.savefig(buf, format="svg", metadata={"Date": None, "Creator": None, "Format": None, "Type": None}, bbox_inches="tight")
+        fig.savefig(buf, format="svg", bbox_inches="tight",
+                    metadata={"Date": None, "Creator": None, "Format": None, "Type": None})
     text = buf.getvalue()
     return text[text.index("<svg"):]
 
@@ -121,22 +122,22 @@ def line_search_plot(tries: list[TryRow], fpn_limit: float | None) -> str:
 def health_plot(health: UnitHealth) -> str:
     """Each joint's Coulomb and viscous friction against the fleet's (box + points); flagged joints in red."""
     fig, axes = _figure(2.3, ncols=2)
-    fleet = health.fleet
     with matplotlib.rc_context(_STYLE):
-        for ax, field, title in ((axes[0], "coulomb_nm", "Coulomb friction (Nm)"),
-                                 (axes[1], "viscous_nm_s_per_rad", "viscous friction (Nm·s/rad)")):
-            values = np.asarray(getattr(fleet, field), dtype=float) if fleet is not None else np.empty((0, 6))
-            if values.size:
-                ax.boxplot([values[:, j] for j in range(values.shape[1])], positions=range(1, values.shape[1] + 1),
-                           widths=0.5, showfliers=False, medianprops={"color": "black"})
-                for j in range(values.shape[1]):
-                    ax.plot(np.full(values.shape[0], j + 1.25), values[:, j], ".", color=FLEET, ms=3)
+        for ax, fleet_field, field, title in (
+                (axes[0], "fleet_coulomb_nm", "coulomb_nm", "Coulomb friction (Nm)"),
+                (axes[1], "fleet_viscous_nm_s_per_rad", "viscous_nm_s_per_rad", "viscous friction (Nm·s/rad)")):
+            fleet = [np.asarray(getattr(jh, fleet_field), dtype=float) for jh in health.joints]
+            joints = [jh.joint for jh in health.joints]
+            if all(f.size for f in fleet):
+                ax.boxplot(fleet, positions=joints, widths=0.5, showfliers=False, medianprops={"color": "black"})
+            for joint, values in zip(joints, fleet, strict=True):
+                ax.plot(np.full(values.shape, joint + 0.3), values, ".", color=FLEET, ms=3)
             for jh in health.joints:
                 ax.plot(jh.joint, getattr(jh, field), "D" if jh.flagged else "o", ms=6 if jh.flagged else 4,
                         color=ALARM if jh.flagged else OK)
-            ax.set(title=title, xlabel="joint", xticks=range(1, 7))
+            ax.set(title=title, xlabel="joint", xticks=joints)
         axes[0].plot([], [], "o", color=OK, label="this unit")
         axes[0].plot([], [], "D", color=ALARM, label="this unit, flagged")
-        axes[0].plot([], [], ".", color=FLEET, label="fleet units")
+        axes[0].plot([], [], ".", color=FLEET, label=f"fleet units ({health.fleet_units})")
         axes[0].legend(frameon=False, fontsize=6, loc="upper right")
     return _svg(fig)

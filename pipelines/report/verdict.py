@@ -12,8 +12,12 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any, Literal
 
+__all__ = ["InstallRecord", "ModelRef", "UnitHealth", "UnitVerdict", "Verification", "VerdictError", "parse_verdict",
+           "read_verdict", "unit_dir", "write_verdict"]
+
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from pipelines.acceptance.health import UnitHealth
 from pipelines.atomic import write_text_atomic
 
 VERDICT_SCHEMA_VERSION = 1
@@ -53,39 +57,6 @@ class Verification(BaseModel):
     probe_detected: int = Field(ge=0)
 
 
-class JointHealth(BaseModel):
-    """One joint's identified friction and how far it lies from the fleet (robust z-scores)."""
-
-    model_config = ConfigDict(extra="allow")
-    joint: int = Field(ge=1, le=6, description="joint number, 1..6")
-    coulomb_nm: float
-    viscous_nm_s_per_rad: float
-    residual_std_nm: float | None = None
-    z_coulomb: float | None = None
-    z_viscous: float | None = None
-    flagged: bool = False
-    reason: str | None = None
-
-
-class FleetFriction(BaseModel):
-    """The fleet's per-joint friction figures the unit is held against (one list entry per fleet unit)."""
-
-    model_config = ConfigDict(extra="allow")
-    serials: list[str] = Field(default_factory=list)
-    coulomb_nm: list[list[float]] = Field(default_factory=list, description="[unit][joint], Nm")
-    viscous_nm_s_per_rad: list[list[float]] = Field(default_factory=list, description="[unit][joint], Nm·s/rad")
-
-
-class UnitHealth(BaseModel):
-    """Unit health at the EOL station (DESIGN.md §3.6): per-joint friction, fleet figures, overall flag."""
-
-    model_config = ConfigDict(extra="allow")
-    joints: list[JointHealth]
-    fleet: FleetFriction | None = None
-    z_limit: float = 3.5
-    flagged: bool = False
-
-
 class UnitVerdict(BaseModel):
     """The station's verdict on one unit (schema 1): outcome, evidence pointers, install and health."""
 
@@ -106,7 +77,7 @@ class UnitVerdict(BaseModel):
     model: ModelRef | None = None
     install: InstallRecord | None = None
     verification: Verification | None = None
-    health: UnitHealth | None = None
+    health: UnitHealth | None = Field(None, description="pipelines.acceptance.health: friction per joint vs the fleet")
     timings_s: dict[str, float] = Field(default_factory=dict)
 
 

@@ -4,8 +4,8 @@
 - TGT-4: another unit, a false-alarm gate of 10 /h that one minute of holdout cannot prove: rejected.
 - TGT-9: a unit whose joint 3 drags (Coulomb friction x3, a fault injected into the twin's unit draw):
   accepted, with a health flag.
-Unit health comes from friction identified on twin recordings (the MOB + friction model's fit) and a
-robust z-score against the other recordings, standing in for pipelines.acceptance.health.
+Unit health: pipelines.acceptance.health on the units' first recording against healthy twin units
+with the same tool.
 """
 
 from __future__ import annotations
@@ -61,46 +61,13 @@ def _simulate_unit(root: Path, serial: str, defect: bool, tools: tuple[float, ..
     return paths
 
 
-def friction_figures(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Coulomb (Nm), viscous (Nm·s/rad) and residual std (Nm) per joint, fitted on a recording's free motion.
-
-    The residual sees the friction torque τ_f = −f, so the fitted coefficients are the magnitudes negated.
-    """
+def unit_health(unit_paths: list[Path], fleet_paths: list[Path]):
+    """The UnitHealth of a unit (its first recording, 2 kg tool) held against the fleet's units' recordings."""
+    from pipelines.acceptance.health import assess_unit_health, identify_joint_friction
     from pipelines.data.recording import read_recording
-    from pipelines.models.mob import MOBFrictionDetector
 
-    mob = MOBFrictionDetector()
-    mob.fit([read_recording(path)])
-    state = mob.state
-    return -state.friction[0], -state.friction[4], state.sigma_nm.max(axis=0)
-
-
-def robust_z(value: np.ndarray, fleet: np.ndarray) -> np.ndarray:
-    """Robust z-score per joint: 0.6745 (x − median) / MAD over the fleet's units."""
-    median = np.median(fleet, axis=0)
-    mad = np.maximum(np.median(np.abs(fleet - median), axis=0), 1e-9)
-    return 0.6745 * (value - median) / mad
-
-
-def unit_health(unit_paths: list[Path], fleet_paths: list[Path], z_limit: float = 3.5):
-    """The UnitHealth block of a unit (its first recording) held against the fleet's recordings."""
-    from pipelines.report.verdict import FleetFriction, JointHealth, UnitHealth
-
-    coulomb, viscous, residual = friction_figures(unit_paths[0])
-    fleet = [friction_figures(p) for p in fleet_paths]
-    fc, fv = np.array([f[0] for f in fleet]), np.array([f[1] for f in fleet])
-    zc, zv = robust_z(coulomb, fc), robust_z(viscous, fv)
-    joints = []
-    for j in range(6):
-        flagged = bool(abs(zc[j]) > z_limit or abs(zv[j]) > z_limit)
-        reason = f"Coulomb friction {coulomb[j]:.2f} Nm, z = {zc[j]:.1f}" if abs(zc[j]) > z_limit else (
-            f"viscous friction {viscous[j]:.2f} Nm·s/rad, z = {zv[j]:.1f}" if flagged else None)
-        joints.append(JointHealth(joint=j + 1, coulomb_nm=coulomb[j], viscous_nm_s_per_rad=viscous[j],
-                                  residual_std_nm=residual[j], z_coulomb=zc[j], z_viscous=zv[j], flagged=flagged,
-                                  reason=reason))
-    return UnitHealth(joints=joints, z_limit=z_limit, flagged=any(j.flagged for j in joints),
-                      fleet=FleetFriction(serials=[p.stem for p in fleet_paths], coulomb_nm=fc.tolist(),
-                                          viscous_nm_s_per_rad=fv.tolist()))
+    fleet = [identify_joint_friction(read_recording(p)) for p in fleet_paths]
+    return assess_unit_health(identify_joint_friction(read_recording(unit_paths[0])), fleet)
 
 
 def _job(data, root: Path, name: str, target: list[Path], fpn_limit: float):

@@ -63,8 +63,8 @@ def test_a_rejected_job_is_rescored_with_its_torch_detector(reports):
 def test_a_dragging_joint_is_flagged_in_the_headline_and_the_health_table(reports):
     r = reports["TGT-9"]
     assert r.headline.outcome == "accepted" and r.headline.health_flagged
-    assert [j.joint for j in r.health.joints if j.flagged] == [3] and r.health.joints[2].z_coulomb > 10
-    assert "Unit health is flagged for a person to check: joint 3 (Coulomb friction" in r.headline.sentence
+    assert [j.joint for j in r.health.joints if j.flagged] == [3] and r.health.joints[2].ratio_coulomb > 2
+    assert "Unit health is flagged for a person to check: joint 3: Coulomb friction" in r.headline.sentence
     assert not reports["TGT-3"].headline.health_flagged and not reports["TGT-3"].health.flagged
     html = render_unit(r)
     assert html.count("<svg") == 4  # delays, traces, false alarms, health (one r_col tried: no search plot)
