@@ -20,7 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from pipelines.report.verdict import InstallRecord, UnitHealth, Verification
 
-REPORT_SCHEMA_VERSION = 1
+REPORT_SCHEMA_VERSION: Literal[1] = 1
 SCHEMA_PATH = Path(__file__).resolve().parent / "schemas" / f"unit-report.v{REPORT_SCHEMA_VERSION}.schema.json"
 
 

@@ -8,6 +8,7 @@ Sizes fit the A4 page's text width (about 7 inches).
 from __future__ import annotations
 
 import io
+from typing import Any
 
 import matplotlib
 import numpy as np
@@ -17,8 +18,9 @@ from pipelines.report.model import FalseAlarms, Trace, TryRow
 from pipelines.report.verdict import UnitHealth
 
 WIDTH_IN = 7.0
-_STYLE = {"svg.fonttype": "none", "svg.hashsalt": "cobot-fleet-unit-report", "font.size": 8.0,
-          "axes.spines.top": False, "axes.spines.right": False, "font.family": "sans-serif"}
+#: matplotlib rcParams of every figure (Any: matplotlib types the keys as a closed set of literals)
+_STYLE: Any = {"svg.fonttype": "none", "svg.hashsalt": "cobot-fleet-unit-report", "font.size": 8.0,
+               "axes.spines.top": False, "axes.spines.right": False, "font.family": "sans-serif"}
 ALARM, OK, FLEET = "#c0392b", "#1f6f8b", "#9aa5ad"
 
 

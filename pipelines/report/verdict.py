@@ -20,7 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from pipelines.acceptance.health import UnitHealth
 from pipelines.atomic import write_text_atomic
 
-VERDICT_SCHEMA_VERSION = 1
+VERDICT_SCHEMA_VERSION: Literal[1] = 1
 VERDICT_FILE = "verdict.json"
 
 
