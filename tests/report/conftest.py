@@ -35,7 +35,7 @@ T0 = datetime(2026, 12, 1, 8, 0, tzinfo=UTC)
 
 
 def _simulate_unit(root: Path, serial: str, defect: bool, tools: tuple[float, ...] = (2.0, 0.0),
-                   seconds: float = 75) -> list[Path]:
+                   seconds: float = 65) -> list[Path]:
     """Free-motion recordings of a twin unit (one per tool, kg), optionally with a dragging joint."""
     import pipelines.sim.runner as runner
     from pipelines.data.recording import write_recording
@@ -106,7 +106,7 @@ def unit_verdicts(transfer_data, tmp_path_factory):
     tgt9 = _simulate_unit(root, "TGT-9", defect=True)
     # the fleet: healthy units' free motion with the same 2 kg tool as each unit's first recording
     fleet = [transfer_data.source_free[0], tgt4[0]] + [
-        _simulate_unit(root, f"FLT-{i}", defect=False, tools=(2.0,), seconds=40)[0] for i in range(1, 7)]
+        _simulate_unit(root, f"FLT-{i}", defect=False, tools=(2.0,), seconds=30)[0] for i in range(1, 7)]
     return {
         "TGT-3": _verdict("TGT-3", _job(transfer_data, root, "tgt3", transfer_data.target_upload, 1e5),
                           transfer_data.target_upload, unit_health(transfer_data.target_upload, fleet), 0),

@@ -20,8 +20,9 @@ from pipelines.report.render import write_index, write_unit_report
 from pipelines.report.verdict import write_verdict
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="headless Chromium not found: install Debian's `chromium` "
-                                                         "(make browser-deps, or apt-get install -y chromium)")
+pytestmark = [pytest.mark.skipif(CHROMIUM is None, reason="headless Chromium not found: install Debian's `chromium` "
+                                                          "(make browser-deps, or apt-get install -y chromium)"),
+              pytest.mark.timeout(1800)]  # the first test pays for the session's twin data and three jobs
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
          "--disable-background-networking", "--disable-component-update", "--disable-sync",
          "--disable-dev-shm-usage", "--hide-scrollbars", "--enable-logging=stderr", "--v=0"]

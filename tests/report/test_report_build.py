@@ -10,6 +10,8 @@ from pipelines.report.model import SCHEMA_PATH, ReportError, UnitReport, parse_r
 from pipelines.report.render import render_unit, write_unit_report
 from pipelines.report.verdict import VerdictError, parse_verdict
 
+pytestmark = pytest.mark.timeout(1800)  # the first test pays for the session's twin data and three jobs
+
 
 @pytest.fixture(scope="module")
 def reports(unit_verdicts):

@@ -4,6 +4,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from typer.testing import CliRunner
 
 from fleet.cli import app
@@ -11,6 +12,7 @@ from pipelines.report.model import read_report
 from pipelines.report.verdict import write_verdict
 
 REPO = Path(__file__).resolve().parents[2]
+pytestmark = pytest.mark.timeout(1800)  # the first test pays for the session's twin data and three jobs
 
 
 def test_fleet_report_rebuilds_a_units_report_and_the_index(unit_verdicts, tmp_path):
