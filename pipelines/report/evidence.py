@@ -37,18 +37,30 @@ def held_out(spec: dict[str, Any]) -> tuple[list[Recording], list[Recording]]:
     return split.holdout, source.holdout
 
 
+#: float32 rounding of a softmax can land one ulp outside [0, 1]; farther out is a broken model.
+ROUNDING = 1e-5
+
+
+def unit_interval(probability: np.ndarray, where: str) -> np.ndarray:
+    """Return P(collision) clipped to [0, 1] when it lies within float32 rounding of it; raise otherwise."""
+    p = np.asarray(probability, dtype=np.float32)
+    if p.size and (float(p.min()) < -ROUNDING or float(p.max()) > 1 + ROUNDING):
+        raise ValueError(f"{where} gives probabilities in [{float(p.min())!r}, {float(p.max())!r}], outside [0, 1]")
+    return np.clip(p, 0.0, 1.0)
+
+
 def load_scorer(job_dir: Path) -> tuple[str, Scorer] | None:
     """Return ('onnx' | 'torch', recording → P(collision) per sample) for the job's model; None if neither."""
     if (job_dir / "model.onnx").is_file():
         from pipelines.export import load_onnx_detector, score_recording_onnx
 
         artifact = load_onnx_detector(job_dir / "model.onnx")
-        return "onnx", lambda rec: score_recording_onnx(artifact, rec)
+        return "onnx", lambda rec: unit_interval(score_recording_onnx(artifact, rec), f"{job_dir}/model.onnx")
     if (job_dir / "detector").is_dir():
         from pipelines.models.base import load_detector
 
         detector = load_detector(job_dir / "detector")
-        return "torch", lambda rec: np.asarray(detector.score(rec), dtype=np.float32)
+        return "torch", lambda rec: unit_interval(detector.score(rec), f"{job_dir}/detector")
     return None
 
 
@@ -144,8 +156,11 @@ def collect_evidence(job_dir: Path, job: dict[str, Any], counts: dict[str, int])
     if problem:
         return Evidence(scorer=name, available=False, note=problem)
     gates, threshold = job["gates"], job["threshold"]
-    delays, traces, events, missed = source_evidence(source, scorer, threshold, gates["cf_ms"], gates["grace_ms"])
-    timeline, false_alarms = free_motion_evidence(target, scorer, threshold, gates["cf_ms"])
+    try:
+        delays, traces, events, missed = source_evidence(source, scorer, threshold, gates["cf_ms"], gates["grace_ms"])
+        timeline, false_alarms = free_motion_evidence(target, scorer, threshold, gates["cf_ms"])
+    except ValueError as exc:
+        return Evidence(scorer=name, available=False, note=f"re-scoring the held-out recordings failed: {exc}")
     consistent = (events, missed, false_alarms) == (counts["events"], counts["missed"], counts["false_positives"])
     note = f"re-scored with the job's {'exported ONNX model' if name == 'onnx' else 'fine-tuned torch detector'}"
     if not consistent:

@@ -2,15 +2,24 @@ import json
 import re
 
 import jsonschema
+import numpy as np
 import pytest
 
 from fleet.version_info import version_info
 from pipelines.report.build import build_report
+from pipelines.report.evidence import unit_interval
 from pipelines.report.model import SCHEMA_PATH, ReportError, UnitReport, parse_report, report_schema, schema_text
 from pipelines.report.render import render_unit, write_unit_report
 from pipelines.report.verdict import VerdictError, parse_verdict
 
 pytestmark = pytest.mark.timeout(1800)  # the first test pays for the session's twin data and three jobs
+
+
+def test_probabilities_one_float32_step_outside_the_unit_interval_are_clipped_and_more_refused():
+    p = np.array([0.0, np.nextafter(np.float32(1), np.float32(2)), 0.5], dtype=np.float32)
+    assert unit_interval(p, "m").tolist() == [0.0, 1.0, 0.5]
+    with pytest.raises(ValueError, match=r"m gives probabilities in \[0.0, 1.5\], outside \[0, 1\]"):
+        unit_interval(np.array([0.0, 1.5]), "m")
 
 
 @pytest.fixture(scope="module")
