@@ -109,7 +109,7 @@ def source_evidence(recordings: list[Recording], scorer: Scorer, threshold: floa
     for k in _pick(candidates, detected=3, missed=2):
         r, e = divmod(candidates[k][0], 1_000_000)
         rec, prob, alarms, out = scored[r]
-        name = f"{rec.header.serial} {rec.header.scenario} {rec.header.tool_mass_kg:g} kg"
+        name = f"{rec.header.serial}, {rec.header.tool_mass_kg:g} kg tool"
         traces.append(_trace(name, rec, prob, alarms, int(out.events.start[e]), int(out.first_alarm[e])))
     missed = sum(d is None for _, d in candidates)
     return delays, traces, len(candidates), missed
