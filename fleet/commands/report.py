@@ -88,12 +88,15 @@ def report_cmd(
 
 
 @report_app.command("index")
-def index_cmd(ctx: typer.Context) -> None:
+def index_cmd(
+    ctx: typer.Context,
+    home: Path | None = typer.Option(None, "--home", help="fleet state directory (default: FLEET_HOME)"),
+) -> None:
     """Write HOME/units/index.html: every unit with its verdict, newest first, rejected/flagged filters."""
     from pipelines.report.render import write_index
 
-    home: Path = ctx.obj
-    path, entries, problems = write_index(home / "units")
+    root: Path = resolve_home(home) if home is not None else ctx.obj
+    path, entries, problems = write_index(root / "units")
     err = Console(stderr=True)
     for problem in problems:
         err.print(f"skipped: {problem}", highlight=False, soft_wrap=True)

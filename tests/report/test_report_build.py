@@ -62,7 +62,7 @@ def test_an_accepted_report_carries_the_evidence_rescored_from_the_exported_mode
     p = r.provenance
     assert (p.collision_ratio, p.collision_ratio_how) == (0.025, "fixed at 0.025 by the job spec")
     assert p.gates_name == "test-lenient" and p.gates_schema_version == 1 and len(p.gates_sha256) == 64
-    assert set(p.dataset_sha256) == {"target/train", "target/holdout", "source/train", "source/holdout"}
+    assert set(p.dataset_sha256) == {"target/train", "target/holdout", "source/train", "source/holdout", "upload/files"}
     assert r.environment["commit"] and r.environment["torch"] and r.install.version == 1
 
 

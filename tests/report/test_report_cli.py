@@ -31,8 +31,9 @@ def test_fleet_report_rebuilds_a_units_report_and_the_index(unit_verdicts, tmp_p
     assert 'href="TGT-4/report/report.html"' in index and "TGT-3" in index  # TGT-3: listed from its verdict
     other = runner.invoke(app, ["report", "--serial", "TGT-3", "--home", str(home), "--out", str(tmp_path / "out")])
     assert other.exit_code == 0 and (tmp_path / "out" / "report.html").is_file()
-    listed = runner.invoke(app, ["report", "index", "--home", str(home)])
-    assert listed.exit_code == 0 and listed.output.strip() == f"index: {home / 'units' / 'index.html'} (3 unit(s))"
+    for args in (["report", "index", "--home", str(home)], ["report", "--home", str(home), "index"]):
+        listed = runner.invoke(app, args)
+        assert listed.exit_code == 0 and listed.output.strip() == f"index: {home / 'units' / 'index.html'} (3 unit(s))"
 
 
 def test_fleet_report_refuses_a_missing_or_unknown_verdict_clearly(unit_verdicts, tmp_path):
