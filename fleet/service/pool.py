@@ -11,6 +11,7 @@ children reach the `progress` callable in the pool's process (`poll()` drains th
 from __future__ import annotations
 
 import ctypes
+import os
 import queue as queue_mod
 import signal
 import sys
@@ -28,17 +29,20 @@ _PR_SET_PDEATHSIG = 1
 _child_progress: Any = None
 
 
-def _die_with_parent() -> None:
+def _die_with_parent(parent_pid: int) -> None:
+    """Ask Linux to kill this process when its parent dies; exit now if the parent is already gone."""
     if sys.platform.startswith("linux"):
         try:
             ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
         except OSError:
             pass
+    if os.getppid() != parent_pid:  # the parent died before the signal was armed
+        os._exit(1)
 
 
-def _init_child(progress_queue: Any) -> None:
+def _init_child(progress_queue: Any, parent_pid: int) -> None:
     global _child_progress
-    _die_with_parent()
+    _die_with_parent(parent_pid)
     _child_progress = progress_queue
 
 
@@ -76,7 +80,7 @@ class WorkerPool:
 
     def _new_executor(self) -> ProcessPoolExecutor:
         return ProcessPoolExecutor(max_workers=self.config.workers, mp_context=self._ctx,
-                                   initializer=_init_child, initargs=(self._events,))
+                                   initializer=_init_child, initargs=(self._events, os.getpid()))
 
     def recover(self) -> list[str]:
         """Re-queue the jobs a dead worker left (call at service start); return their ids."""
