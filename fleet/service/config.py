@@ -11,7 +11,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from pipelines.data.validation import ValidationSettings
+from pipelines.data.recording import Recording
+from pipelines.data.validation import UploadRejection, ValidationSettings, validate_upload
 from pipelines.typed_files import first_error, read_toml
 from registry.home import resolve_home
 
@@ -79,6 +80,22 @@ class ServiceConfig(BaseModel):
     def db_path(self) -> Path:
         """Return the service database (uploads, jobs, unit health)."""
         return self.service_dir() / "service.sqlite"
+
+    def min_upload_s(self) -> float:
+        """Return the shortest upload a job can use, s: the gates' held-out free motion (at least the job's
+        holdout) plus `job.min_train_minutes` of training data."""
+        from pipelines.acceptance.gates import load_gates
+        from pipelines.data.validation import min_free_motion_s
+
+        gates = load_gates(self.gates)
+        return min_free_motion_s(gates.evidence.min_free_motion_minutes, self.job.holdout_minutes,
+                                 self.job.min_train_minutes)
+
+    def validate_upload(self, upload: Path | Recording) -> list[UploadRejection]:
+        """Check an assembled upload against this service's rules; return its UploadRejections (empty: valid)."""
+        return validate_upload(upload, expected_robot_model=self.robot_model, min_free_motion_s=self.min_upload_s(),
+                               known_serials=self.known_serials,
+                               settings=self.validation)
 
 
 _PATH_FIELDS = ("home", "baseline_dir", "gates", "zenoh_config")

@@ -118,3 +118,14 @@ def test_the_example_service_config_loads(tmp_path: Path):
 
     with pytest.raises(ServiceConfigError, match="unknown service config schema version 2"):
         load_service_config(bad)
+
+
+def test_the_service_validates_uploads_with_the_gates_minimum(tiny_fleet, tmp_path: Path):
+    cfg = config(tiny_fleet, tmp_path / "home", tiny_fleet.lenient_gates).model_copy(
+        update={"known_serials": ["UR5-T1"], "job": PARAMS.model_copy(update={"min_train_minutes": 1.0})})
+    assert cfg.min_upload_s() == 60 * (0.5 + 1.0)  # holdout 0.5 min (gates need 0.4) + 1 min to train on
+    assert cfg.validate_upload(tiny_fleet.upload) == []
+    longer = cfg.model_copy(update={"job": PARAMS.model_copy(update={"min_train_minutes": 5.0})})
+    assert [r.code for r in longer.validate_upload(tiny_fleet.upload)] == ["too_short"]
+    other = cfg.model_copy(update={"known_serials": ["UR5-T9"]})
+    assert [r.code for r in other.validate_upload(tiny_fleet.upload)] == ["unknown_serial"]
