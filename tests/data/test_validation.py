@@ -169,3 +169,16 @@ def test_length_is_refused_exactly_when_below_the_minimum(seconds, minimum):
     rec = clean().slice(0, int(seconds * 1000))
     got = "too_short" in codes(rec, min_free_motion_s=minimum)
     assert got == (rec.duration_s < minimum)
+
+
+@SETTINGS
+@given(joint=st.integers(0, 5), start=st.integers(1_000, 28_000), ms=st.integers(60, 800),
+       height=st.floats(25.0, 80.0), sign=st.sampled_from([-1.0, 1.0]))
+def test_any_push_added_to_clean_free_motion_is_found_on_its_joint(joint, start, ms, height, sign):
+    rec = clean()
+    tau = rec.tau_mob.copy()
+    rise = np.minimum(1.0, np.arange(ms) / 20.0)  # a contact seen through the observer: ~20 ms rise
+    tau[start:start + ms, joint] += np.float32(sign * height) * rise.astype(np.float32)
+    spikes = collision_spikes(with_signal(rec, "tau_mob", tau))
+    assert {s.joint for s in spikes} == {joint + 1}
+    assert all(start <= s.row <= start + ms for s in spikes)
