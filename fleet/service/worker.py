@@ -177,11 +177,33 @@ def _publish(outcome: JobOutcome, result: Any, spec: Any, home: Path, baseline_r
 
     with Registry(registry_root(home)) as registry:
         parent = registry.resolve(baseline_ref)
-        manifest = publish_unit_model(registry, result, spec, baseline_ref=baseline_ref, actor=actor, alias=alias,
-                                      reason=f"job {outcome.job_id}: passed gates ({outcome.summary})")
+        manifest = published_for_upload(registry, outcome.serial, spec.target[0])
+        if manifest is None:
+            manifest = publish_unit_model(registry, result, spec, baseline_ref=baseline_ref, actor=actor,
+                                          alias=alias, reason=f"job {outcome.job_id}: passed gates ({outcome.summary})")
     model = PublishedModel(name=manifest.name, version=manifest.version, sha256=manifest.artifact.sha256,
                            parent=f"{parent.name}:{parent.version}")
     return outcome.model_copy(update={"model": model})
+
+
+def published_for_upload(registry: Any, serial: str, upload: Path) -> Any:
+    """Return the unit model already published from this upload file (by its sha256), None when there is none.
+
+    A job re-run after its worker died between publishing and recording it finds its model here
+    instead of publishing a second version.
+    """
+    from pipelines.jobs.finetune_job import file_sha256
+
+    name = f"unit/{serial}"
+    versions = [m for m in registry.list_models(prefix=name) if m.name == name]
+    if not versions:
+        return None
+    sha = file_sha256(upload)
+    for summary in sorted(versions, key=lambda m: -m.version):
+        manifest = registry.resolve(f"{name}:{summary.version}")
+        if any(d.role == "upload" and d.sha256 == sha for d in manifest.datasets):
+            return manifest
+    return None
 
 
 def _move(queue: JobQueue | None, job_id: str, state: JobState, worker: str | None, **info: Any) -> None:

@@ -357,10 +357,10 @@ def _write_outputs(ctx: _Context, result: FinetuneResult) -> None:
         "hashes": {"target": ctx.target.hashes(), "source": ctx.source.hashes()},
         "tries": [t.model_dump() for t in result.tries], "reference": result.reference,
         "threshold": result.threshold, "collision_ratio": result.collision_ratio,
-        "target_files": [{"path": str(p), "sha256": _file_sha256(p)} for p in ctx.spec.target]})
+        "target_files": [{"path": str(p), "sha256": file_sha256(p)} for p in ctx.spec.target]})
 
 
-def _file_sha256(path: Path) -> str:
+def file_sha256(path: Path) -> str:
     """Return the hex sha256 of a file's bytes (the upload's hash, as the unit sent it)."""
     digest = hashlib.sha256()
     with open(path, "rb") as fh:

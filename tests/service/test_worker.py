@@ -87,3 +87,10 @@ def test_an_accepted_job_is_published_signed_with_lineage_to_the_baseline(tiny_f
         assert [(d.sha256, d.uri) for d in uploads] == [(file_sha(tiny_fleet.upload), str(tiny_fleet.upload))]
         assert reg.verify().ok
     assert [e.to_state for e in queue.events(job.job_id)] == ["queued", "running", "gated", "published"]
+    # the same job run again (its worker died after publishing, before recording it) publishes nothing new
+    again = run_job(job, home=fleet_home, baseline_ref="mnn-ur5@production",
+                    source_collisions=tiny_fleet.source_collisions, gates=tiny_fleet.lenient_gates,
+                    baseline_dir=tiny_fleet.baseline_dir, params=PARAMS)
+    assert again.state == "published" and again.model == outcome.model
+    with Registry.open_home(fleet_home) as reg:
+        assert [m.version for m in reg.list_models(prefix="unit/UR5-T1")] == [1]
