@@ -144,6 +144,16 @@ class WorkerPool:
         return outcomes
 
     def close(self) -> None:
-        """Stop the pool: running children are stopped, their jobs are re-queued by the next recover()."""
+        """Stop the pool: running children are stopped and their jobs go back to the queue."""
+        processes = list(getattr(self._executor, "_processes", {}).values())
         self._executor.shutdown(wait=False, cancel_futures=True)
+        for process in processes:
+            process.terminate()
+        for process in processes:
+            process.join(timeout=10)
+        for job_id in list(self._inflight):
+            job = self.queue.get(job_id)
+            if job.worker == self.worker and job.state in ("running", "gated"):
+                self.queue.release(job_id, self.worker, "the service stopped", max_attempts=job.attempts + 1)
+        self._inflight.clear()
         self.queue.close()

@@ -129,3 +129,16 @@ def test_the_service_validates_uploads_with_the_gates_minimum(tiny_fleet, tmp_pa
     assert [r.code for r in longer.validate_upload(tiny_fleet.upload)] == ["too_short"]
     other = cfg.model_copy(update={"known_serials": ["UR5-T9"]})
     assert [r.code for r in other.validate_upload(tiny_fleet.upload)] == ["unknown_serial"]
+
+
+def test_closing_the_pool_stops_its_running_job_and_gives_it_back_to_the_queue(tiny_fleet, tmp_path: Path):
+    cfg = config(tiny_fleet, tmp_path / "home", tiny_fleet.strict_gates)
+    job_id = submit(cfg, tiny_fleet.upload)
+    pool = WorkerPool(cfg)
+    pool.poll()
+    assert pool.busy == 1 and pool.queue.get(job_id).state == "running"
+    pool.close()
+    queue = JobQueue(cfg.db_path())
+    job = queue.get(job_id)
+    assert job.state == "queued" and job.info["released"] == "the service stopped"
+    assert queue.claim("next").job_id == job_id
