@@ -10,8 +10,11 @@ from pathlib import Path
 from typing import IO, Any
 
 
-def atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:
-    """Call `write(binary file)` on a temp file beside `path`, fsync it and rename it over `path`."""
+def atomic_write(path: str | Path, write: Callable[[IO[bytes]], object]) -> Path:
+    """Call `write(binary file)` on a temp file beside `path`, fsync it and rename it over `path`.
+
+    Whatever `write` returns (e.g. a byte count) is ignored.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)

@@ -25,6 +25,7 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass, fields
 from pathlib import Path
+from typing import Any
 
 import numba
 import numpy as np
@@ -60,12 +61,15 @@ def compiled(fn: Callable) -> Callable:
     decorated: numba's global settings are left as they were (NUMBA_CACHE_DIR, if set, still roots
     the folder). Folders of older sources are never read again and may be deleted at any time.
     """
-    previous = numba.config.CACHE_DIR
-    numba.config.CACHE_DIR = str(_kernel_cache_folder_cached())
+    # numba.config fills in its settings at import time (globals() from the environment), so no
+    # static type checker can see CACHE_DIR; the module is handled as Any here.
+    config: Any = numba.config
+    previous = config.CACHE_DIR
+    config.CACHE_DIR = str(_kernel_cache_folder_cached())
     try:
         return numba.njit(cache=True, nogil=True)(fn)
     finally:
-        numba.config.CACHE_DIR = previous
+        config.CACHE_DIR = previous
 
 
 @functools.cache

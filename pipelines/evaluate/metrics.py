@@ -215,7 +215,9 @@ def _check_tool(tool_kg: float, index: int) -> float:
     return float(tool_kg)
 
 
-def _concatenate(prepared: list[tuple[np.ndarray, np.ndarray, np.ndarray, int]]) -> tuple[np.ndarray, ...]:
+def _concatenate(
+    prepared: list[tuple[np.ndarray, np.ndarray, np.ndarray, int]],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     score = np.concatenate([p[0] for p in prepared])
     label = np.concatenate([p[1] for p in prepared])
     seg = np.concatenate([p[2] for p in prepared])  # each recording's own mask starts True

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Final, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from rich.table import Table
@@ -12,7 +12,7 @@ from pipelines.typed_files import first_error
 
 __all__ = ["REPORT_SCHEMA_VERSION", "DelayStats", "DetectionReport", "SampleMetrics", "render_report"]
 
-REPORT_SCHEMA_VERSION = 1
+REPORT_SCHEMA_VERSION: Final = 1
 
 
 class _Frozen(BaseModel):

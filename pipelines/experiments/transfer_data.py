@@ -10,6 +10,7 @@ the threshold without CF (t_c = 1 ms, one sample) and with the CF (t_c = 3 ms).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -154,8 +155,9 @@ class TestUnit:
         collisions, free = self._parts(probabilities, COLLISION), self._parts(probabilities, FREE)
         out: dict[str, Any] = {}
         for name, cf_ms in (("raw", NO_CF_MS), ("cf", CF_MS)):
-            kw = {"threshold": threshold, "cf_ms": cf_ms, "grace_ms": GRACE_MS, "sample_thresholds": ()}
-            events, fp = evaluate_many(collisions, **kw), evaluate_many(free, **kw)
+            run = functools.partial(evaluate_many, threshold=threshold, cf_ms=cf_ms, grace_ms=GRACE_MS,
+                                    sample_thresholds=())
+            events, fp = run(collisions), run(free)
             out[name] = metrics_from_reports(events, fp)
             out[f"{name}_per_tool"] = {kg: metrics_from_reports(events.per_tool[kg], fp.per_tool.get(kg))
                                        for kg in events.per_tool}

@@ -296,8 +296,12 @@ def render_transfer(result: TransferResult) -> str:
     if not any((result.table6, result.fig9, result.fig10, result.table7)):
         return "# Transfer learning on the twin\n\nNo part has been run yet.\n"
     lines = _header(result) + _findings(result)
-    for part, render in ((result.table6, _table6), (result.fig9, _fig9), (result.fig10, _fig10),
-                         (result.table7, _table7)):
-        if part is not None:
-            lines += render(part)  # type: ignore[operator]
+    if result.table6 is not None:
+        lines += _table6(result.table6)
+    if result.fig9 is not None:
+        lines += _fig9(result.fig9)
+    if result.fig10 is not None:
+        lines += _fig10(result.fig10)
+    if result.table7 is not None:
+        lines += _table7(result.table7)
     return "\n".join(lines).rstrip() + "\n"

@@ -8,7 +8,7 @@ that made it, so a part can be regenerated alone and the document re-rendered fr
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Any, Final, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -17,7 +17,7 @@ from pipelines.experiments.results import Metrics
 __all__ = ["BaselineRun", "CurvePoint", "Evaluated", "Fig9Result", "Fig10Result", "FinetuneRun", "JobRun",
            "SpecificRun", "Table6Result", "Table7Result", "TransferProvenance", "TransferResult"]
 
-TRANSFER_SCHEMA_VERSION = 1
+TRANSFER_SCHEMA_VERSION: Final = 1
 
 
 class _Model(BaseModel):

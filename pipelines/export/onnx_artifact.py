@@ -28,6 +28,7 @@ import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import onnx
@@ -36,7 +37,7 @@ import torch
 from onnx import TensorProto, helper, numpy_helper
 from torch import nn
 
-from pipelines.models.networks import FC, MNN
+from pipelines.models.networks import FC, MNN, JointLinearBN
 
 ARTIFACT_SCHEMA_VERSION = "1"
 INPUT_NAME = "window"
@@ -59,6 +60,9 @@ class OnnxArtifactError(ValueError):
 
 class ScoringGraph(nn.Module):
     """Raw window [B, 6, W] → scaled → network logits [B, 2] → P(collision) [B]."""
+
+    scale: torch.Tensor
+    offset: torch.Tensor
 
     def __init__(self, network: nn.Module, scale: np.ndarray, offset: np.ndarray) -> None:
         super().__init__()
@@ -156,7 +160,8 @@ def folded_layers(graph: ScoringGraph) -> list[DenseLayer]:
     network = copy.deepcopy(graph.network).double()
     body = network.modules_net if isinstance(network, MNN) else network.body
     with torch.no_grad():
-        layers = [_joint_layer(layer) for layer in [*body, *network.concat.hidden]]
+        joint_layers = cast(list[JointLinearBN], [*body, *network.concat.hidden])
+        layers = [_joint_layer(layer) for layer in joint_layers]
         weight = network.concat.logits.weight.double().numpy()[0]  # [2, hidden]
         bias = network.concat.logits.bias.double().numpy()[0]
         scale = graph.get_buffer("scale").double().numpy().reshape(-1)
@@ -169,7 +174,7 @@ def folded_layers(graph: ScoringGraph) -> list[DenseLayer]:
     return layers
 
 
-def _joint_layer(layer: nn.Module) -> DenseLayer:
+def _joint_layer(layer: JointLinearBN) -> DenseLayer:
     weight, bias = (t.double().numpy() for t in layer.folded())  # [J, out, in], [J, out]
     joints, n_out, n_in = weight.shape
     dense = np.zeros((joints * n_out, joints * n_in))

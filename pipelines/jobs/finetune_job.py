@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 import shutil
 from pathlib import Path
-from typing import Any, Literal, NamedTuple
+from typing import Any, Final, Literal, NamedTuple
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -37,7 +37,7 @@ from pipelines.train.mixture import (
     split_target,
 )
 
-JOB_SCHEMA_VERSION = 1
+JOB_SCHEMA_VERSION: Final = 1
 THRESHOLD_CANDIDATES = (0.99, 0.995, 0.998, 0.999, 0.9995, 0.9998, 0.9999)
 
 

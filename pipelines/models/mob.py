@@ -98,8 +98,9 @@ class MOBState:
             raise DetectorError("malformed MOB state: every entry needs six finite joint values")
         if np.any(arrays[3] <= 0):
             raise DetectorError("malformed MOB state: thresholds must be positive")
+        friction, sigma_nm, max_error_nm, thresholds_nm = arrays
         k = payload.get("k")
-        return cls(*arrays, k=None if k is None else float(k))
+        return cls(friction, sigma_nm, max_error_nm, thresholds_nm, k=None if k is None else float(k))
 
 
 def holding_sign(q_err: np.ndarray, dq_d: np.ndarray, reference_eps: float) -> np.ndarray:

@@ -25,7 +25,8 @@ training benchmark.
 from __future__ import annotations
 
 import math
-from typing import Any
+from collections.abc import Iterable
+from typing import Any, cast
 
 import torch
 import torch.nn.functional as F
@@ -105,6 +106,10 @@ class JointLinearBN(BatchedLinear):
     nn.BatchNorm1d); evaluation folds BatchNorm into the weights: one bmm and a bias add (+ ReLU).
     """
 
+    running_mean: torch.Tensor
+    running_var: torch.Tensor
+    num_batches_tracked: torch.Tensor
+
     def __init__(self, joints: int, n_in: int, n_out: int, relu: bool,
                  generator: torch.Generator | None = None, momentum: float = 0.1, eps: float = 1e-5) -> None:
         super().__init__(joints, n_in, n_out, generator)
@@ -153,13 +158,21 @@ class JointLinearBN(BatchedLinear):
     def copy_joint_into(self, joint: int, linear: nn.Linear, norm: nn.BatchNorm1d) -> None:
         """Copy joint `joint`'s Linear and BatchNorm parameters and statistics into plain torch layers."""
         rows = slice(joint * self.n_out, (joint + 1) * self.n_out)
+        mean, var, tracked = _running_stats(norm)
         linear.weight.copy_(self.weight[joint])
         linear.bias.copy_(self.bias[joint])
         norm.weight.copy_(self.bn_weight[rows])
         norm.bias.copy_(self.bn_bias[rows])
-        norm.running_mean.copy_(self.running_mean[rows])
-        norm.running_var.copy_(self.running_var[rows])
-        norm.num_batches_tracked.copy_(self.num_batches_tracked)
+        mean.copy_(self.running_mean[rows])
+        var.copy_(self.running_var[rows])
+        tracked.copy_(self.num_batches_tracked)
+
+
+def _running_stats(norm: nn.BatchNorm1d) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Return the running mean, running variance and batch count buffers of a BatchNorm layer."""
+    if norm.running_mean is None or norm.running_var is None or norm.num_batches_tracked is None:
+        raise ValueError("the BatchNorm layer keeps no running statistics (track_running_stats=False)")
+    return norm.running_mean, norm.running_var, norm.num_batches_tracked
 
 
 def _check_windows(x: torch.Tensor, width: int) -> None:
@@ -291,7 +304,7 @@ class CNN1D(nn.Module):
             return self._forward_banded(x)
         h = x.reshape(-1, N_JOINTS, STEPS, self.n_features).permute(0, 1, 3, 2)
         h = h.reshape(-1, N_JOINTS * self.n_features, STEPS)
-        for conv, norm in zip(self.convs, self.norms, strict=True):
+        for conv, norm in self._layers():
             h = F.relu(norm(conv(h)))
         return self.linear(h.flatten(1))
 
@@ -299,16 +312,25 @@ class CNN1D(nn.Module):
         """Training forward: each Conv1d as h [batch, 5·C] @ banded weight [5·C, 5·O], time-major."""
         batch = x.shape[0]
         h = x.view(batch, N_JOINTS, STEPS, self.n_features).transpose(1, 2).reshape(batch, -1)
-        for conv, norm in zip(self.convs, self.norms, strict=True):
+        for conv, norm in self._layers():
+            mean, var, tracked = _running_stats(norm)
+            if conv.bias is None or norm.momentum is None:
+                raise ValueError("banded training needs biased convolutions and a fixed BatchNorm momentum")
             out = conv.weight.shape[0]
             z = torch.addmm(conv.bias.repeat(STEPS), h, banded_weight(conv.weight))
-            z = F.batch_norm(z.view(batch * STEPS, out), norm.running_mean, norm.running_var, norm.weight,
+            z = F.batch_norm(z.view(batch * STEPS, out), mean, var, norm.weight,
                              norm.bias, True, norm.momentum, norm.eps)
-            norm.num_batches_tracked.add_(1)
+            tracked.add_(1)
             h = F.relu(z).view(batch, -1)
-        channels = self.convs[-1].weight.shape[0]
+        channels = self.linear.in_features // STEPS
         weight = self.linear.weight.view(2, channels, STEPS).transpose(1, 2).reshape(2, -1)
         return F.linear(h, weight, self.linear.bias)
+
+    def _layers(self) -> list[tuple[nn.Conv1d, nn.BatchNorm1d]]:
+        """Return the four (Conv1d, BatchNorm1d) layer pairs, input side first."""
+        convs = cast(Iterable[nn.Conv1d], self.convs)
+        norms = cast(Iterable[nn.BatchNorm1d], self.norms)
+        return list(zip(convs, norms, strict=True))
 
     def forward_feature_major(self, h: torch.Tensor, input_affine: Affine | None = None) -> torch.Tensor:
         """Return logits [batch, 2] for windows laid out [6, 5F, batch], scaled by `input_affine` first."""
@@ -348,24 +370,27 @@ class NaiveMNN(nn.Module):
     @torch.no_grad()
     def copy_from(self, batched: MNN) -> NaiveMNN:
         """Copy the weights and BatchNorm statistics of a batched MNN into the six sequentials."""
-        for j, seq in enumerate(self.joint_modules):
+        for j, seq in enumerate(cast(Iterable[nn.Sequential], self.joint_modules)):
             linears = [m for m in seq if isinstance(m, nn.Linear)]
             norms = [m for m in seq if isinstance(m, nn.BatchNorm1d)]
-            for layer, lin, bn in zip(batched.modules_net, linears, norms, strict=True):
+            for layer, lin, bn in zip(cast(Iterable[JointLinearBN], batched.modules_net), linears, norms, strict=True):
                 layer.copy_joint_into(j, lin, bn)
-        head = [m for m in self.concat if isinstance(m, nn.Linear | nn.BatchNorm1d)]
-        for i, layer in enumerate(batched.concat.hidden):
-            layer.copy_joint_into(0, head[2 * i], head[2 * i + 1])
-        self.concat[-1].weight.copy_(batched.concat.logits.weight[0])
-        self.concat[-1].bias.copy_(batched.concat.logits.bias[0])
+        head_linears = [m for m in self.concat if isinstance(m, nn.Linear)]
+        head_norms = [m for m in self.concat if isinstance(m, nn.BatchNorm1d)]
+        for i, layer in enumerate(cast(Iterable[JointLinearBN], batched.concat.hidden)):
+            layer.copy_joint_into(0, head_linears[i], head_norms[i])
+        head_linears[-1].weight.copy_(batched.concat.logits.weight[0])
+        head_linears[-1].bias.copy_(batched.concat.logits.bias[0])
         return self
 
 
+#: A detector's network: windows [batch, 6, 5F] (or [6, 5F, batch] feature-major) to logits [batch, 2].
+DetectorNetwork = MNN | FC | CNN1D
 #: Network classes by detector type name.
-NETWORKS: dict[str, type[nn.Module]] = {"mnn": MNN, "fc": FC, "cnn1d": CNN1D}
+NETWORKS: dict[str, type[DetectorNetwork]] = {"mnn": MNN, "fc": FC, "cnn1d": CNN1D}
 
 
-def build_network(kind: str, n_features: int, seed: int = 0, **arch: Any) -> nn.Module:
+def build_network(kind: str, n_features: int, seed: int = 0, **arch: Any) -> DetectorNetwork:
     """Build a network of `kind` ('mnn', 'fc', 'cnn1d') for F features, initialized from `seed`."""
     if kind not in NETWORKS:
         raise ValueError(f"unknown network {kind!r}; known: {sorted(NETWORKS)}")

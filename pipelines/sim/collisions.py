@@ -196,8 +196,9 @@ def _contact(
     """Return a touched segment, point and direction whose joint torque reaches cfg.min_lever_m per N."""
     for _ in range(_GEOMETRY_TRIES):
         segment = segments[rng.choice(len(segments), p=weights)]
-        horizontal = pose is not None and rng.uniform() < cfg.horizontal_fraction
-        push_from = horizontal_push(rng, pose.rotation(segment.joint_id, t_s)) if horizontal else None
+        push_from = None
+        if pose is not None and rng.uniform() < cfg.horizontal_fraction:
+            push_from = horizontal_push(rng, pose.rotation(segment.joint_id, t_s))
         point, direction = contact_geometry(rng, segment, cfg.link_radius_m, cfg.cone_deg, push_from)
         if pose is None or cfg.min_lever_m <= 0:
             break

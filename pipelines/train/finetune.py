@@ -52,7 +52,8 @@ class FinetuneModule(ClassifierModule):
 
 class _ProbeCallback(pl.Callback):
     def __init__(self, probe: EpochProbe, detector: NeuralDetector) -> None:
-        self.probe, self.detector, self.rows = probe, detector, []
+        self.probe, self.detector = probe, detector
+        self.rows: list[dict[str, Any]] = []
 
     def on_train_epoch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
         was = pl_module.training
@@ -83,10 +84,9 @@ def finetune_network(baseline: NeuralDetector, mixture: WindowSet, out_dir: str 
     with training_context(config):
         batches = TensorBatches(mixture, min(config.batch_size, len(mixture)), shuffle=True, seed=seed)
         module = FinetuneModule(detector.network, config, steps_per_epoch=len(batches), frozen=frozen)
-        trainer = _trainer(config, out, "train_loss", len(batches), validate=False)
         callback = _ProbeCallback(probe, detector) if probe else None
-        if callback:
-            trainer.callbacks.append(callback)
+        trainer = _trainer(config, out, "train_loss", len(batches), validate=False,
+                           callbacks=[callback] if callback else [])
         trainer.fit(module, train_dataloaders=batches)
         if not callback:  # with a probe, the curve is per epoch and the last epoch is what was probed
             _load_best(detector, trainer.checkpoint_callback.best_model_path)  # type: ignore[union-attr]

@@ -66,11 +66,12 @@ def training_context(config: TrainConfig) -> Iterator[None]:
             lg.setLevel(level)
 
 
-def _trainer(config: TrainConfig, root: Path, monitor: str, steps: int, validate: bool) -> pl.Trainer:
+def _trainer(config: TrainConfig, root: Path, monitor: str, steps: int, validate: bool,
+             callbacks: Sequence[pl.Callback] = ()) -> pl.Trainer:
     checkpoint = ModelCheckpoint(dirpath=root / CHECKPOINT_DIR, filename="best", monitor=monitor, mode="min",
                                  save_top_k=1, auto_insert_metric_name=False, enable_version_counter=False)
     return pl.Trainer(accelerator="cpu", devices=1, max_epochs=config.max_epochs, default_root_dir=root,
-                      logger=CSVLogger(save_dir=root, name="", version=LOG_DIR), callbacks=[checkpoint],
+                      logger=CSVLogger(save_dir=root, name="", version=LOG_DIR), callbacks=[checkpoint, *callbacks],
                       enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0,
                       deterministic=config.deterministic, log_every_n_steps=max(1, min(50, steps)),
                       limit_val_batches=None if validate else 0)

@@ -44,7 +44,8 @@ class TimeSplit:
 
 def _cut_from_end(recordings: Sequence[Recording], seconds: float) -> tuple[list[Recording], list[Recording]]:
     """Return (before, last `seconds` of the upload), walking back from the last recording."""
-    before, tail = list(recordings), []
+    before: list[Recording] = list(recordings)
+    tail: list[Recording] = []
     remaining = seconds
     while before and remaining > 0:
         rec = before.pop()
