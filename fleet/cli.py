@@ -1,36 +1,73 @@
-"""The `fleet` command line: one typer app, one sub-command group per layer.
+"""The `fleet` command line: one typer app, one verb or sub-command group per layer.
 
-Each group lives in the module that owns the concept; this file only wires them together.
+Each verb lives in the module that owns the concept and is imported only when it runs (or prints
+its own help), so `fleet --help` and `fleet registry …` start without torch, Lightning or pinocchio.
 """
 
 from __future__ import annotations
 
 import typer
 
+from fleet.lazy import LazyGroup, LazyVerb
+
+
+class FleetGroup(LazyGroup):
+    """The `fleet` verbs, in the order `fleet --help` lists them."""
+
+    verbs = {
+        "sim": LazyVerb("fleet.commands.sim:sim_app", "Digital twin: simulate a unit's session or a whole fleet."),
+        "import": LazyVerb("fleet.commands.data:import_cmd",
+                           "Import a real controller log into a recording, computing τ_MOB with the given URDF."),
+        "inspect": LazyVerb("fleet.commands.data:inspect_cmd",
+                            "Print a recording's header and summary statistics (tracking errors, events, τ_MOB "
+                            "spread)."),
+        "train": LazyVerb("fleet.commands.train:train_cmd",
+                          "Train a detector on labelled recordings and save it (load it with `fleet evaluate "
+                          "--model`)."),
+        "evaluate": LazyVerb("fleet.commands.evaluate:evaluate_cmd",
+                             "Score recordings at their own rate and report events, DF, DD, FPn/h with 95 % "
+                             "bounds, per tool."),
+        "finetune": LazyVerb("fleet.commands.finetune:finetune_cmd",
+                             "Fine-tune on the data mixture, check the acceptance gates, export model.onnx only "
+                             "if they pass."),
+        "experiment": LazyVerb("fleet.commands.experiment:experiment_app",
+                               "Regenerate reference/003's tables on twin units, next to the paper's numbers."),
+        "registry": LazyVerb("registry.cli:registry_app",
+                             "Versioned, signed ONNX models: publish, promote, roll back, verify, export."),
+    }
+
+
 app = typer.Typer(
     name="fleet",
+    cls=FleetGroup,
     help="Cobot Fleet: per-unit learned collision detectors, from digital twin to signed ONNX model.",
     no_args_is_help=True,
-    add_completion=False,
 )
 
-# --- command groups (each module registers its own commands) ---------------------------------
-from fleet.commands.data import import_cmd, inspect_cmd  # noqa: E402
-from fleet.commands.evaluate import evaluate_cmd  # noqa: E402
-from fleet.commands.experiment import experiment_app  # noqa: E402
-from fleet.commands.finetune import finetune_cmd  # noqa: E402
-from fleet.commands.sim import sim_app  # noqa: E402
-from fleet.commands.train import train_cmd  # noqa: E402
-from registry.cli import registry_app  # noqa: E402
 
-app.add_typer(sim_app, name="sim")
-app.command("import")(import_cmd)
-app.command("inspect")(inspect_cmd)
-app.command("train")(train_cmd)
-app.command("evaluate")(evaluate_cmd)
-app.command("finetune")(finetune_cmd)
-app.add_typer(experiment_app, name="experiment")
-app.add_typer(registry_app, name="registry")
+def package_version() -> str:
+    """Return the installed version of the cobot-fleet distribution ('unknown' when not installed)."""
+    import importlib.metadata as md
+
+    try:
+        return md.version("cobot-fleet")
+    except md.PackageNotFoundError:
+        return "unknown"
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        typer.echo(f"fleet {package_version()}")
+        raise typer.Exit()
+
+
+@app.callback()
+def main(
+    version: bool = typer.Option(False, "--version", callback=_print_version, is_eager=True,
+                                 help="Print the cobot-fleet version and exit."),
+) -> None:
+    """Cobot Fleet: per-unit learned collision detectors, from digital twin to signed ONNX model."""
+
 
 if __name__ == "__main__":  # pragma: no cover
     app()

@@ -86,11 +86,11 @@ def load_config(registry_dir: Path) -> RegistryConfig:
 
 def open_blob_store(config: RegistryConfig, registry_dir: Path) -> BlobStore:
     """Build the blob store a configuration names."""
-    import pyarrow.fs as pafs  # only when an object store is configured: it costs 0.4 s to import
-
     blobs = config.blobs
     if isinstance(blobs, LocalBlobsConfig):
         return LocalBlobStore(blobs.root if blobs.root is not None else registry_dir)
+    import pyarrow.fs as pafs  # only when an object store is configured: it costs 0.4 s to import
+
     if isinstance(blobs, S3BlobsConfig):
         filesystem = pafs.S3FileSystem(region=blobs.region, endpoint_override=blobs.endpoint_override,
                                        scheme=blobs.scheme)
