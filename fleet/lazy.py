@@ -8,13 +8,17 @@ the summaries; resolving a verb to run it or to print its own help imports its m
 from __future__ import annotations
 
 import importlib
+import re
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
 import typer
+from typer._click.exceptions import NoArgsIsHelpError, UsageError
 from typer.core import TyperCommand, TyperGroup
+
+from fleet.errors import fail
 
 
 @dataclass(frozen=True)
@@ -32,11 +36,54 @@ def load_verb(name: str, verb: LazyVerb) -> Any:
     if isinstance(obj, typer.Typer):
         command = typer.main.get_command(obj)
     else:
-        single = typer.Typer()
+        single = typer.Typer(add_completion=False)
         single.command(name)(obj)
         command = typer.main.get_command(single)
     command.name = name
+    plain_types(command)
     return command
+
+
+_PYTHON_TYPES = {"str": "TEXT", "int": "INTEGER", "float": "FLOAT", "bool": ""}
+
+
+def plain_type(label: str | None) -> str | None:
+    """Turn typer's Python-type label (`<list[Path]>`, `<float>`, `<bool>`) into click's (PATH, FLOAT, none)."""
+    if not label or not (label.startswith("<") and label.endswith(">")):
+        return label
+    inner = label[1:-1]
+    listed = re.fullmatch(r"list\[(.*)\]", inner)
+    inner = listed.group(1) if listed else inner
+    if "|" in inner:
+        return f"[{inner}]"
+    return _PYTHON_TYPES.get(inner, inner.upper())
+
+
+def _plain_param(param: Any) -> Any:
+    if not getattr(param, "_plain_type", False):
+        original = param.display_type_rich
+        param.display_type_rich = lambda ctx: plain_type(original(ctx))
+        param._plain_type = True
+    return param
+
+
+def plain_types(command: Any) -> None:
+    """Make `command`'s help (and its sub-commands') show click-style types instead of Python's.
+
+    The help option and the completion options are made as the help is printed, so the
+    command's `get_params` is wrapped rather than its parameter list edited once.
+    """
+    get_params = command.get_params
+    command.get_params = lambda ctx: [_plain_param(p) for p in get_params(ctx)]
+    for sub in getattr(command, "commands", {}).values():
+        plain_types(sub)
+
+
+def usage_error_line(error: UsageError) -> typer.Exit:
+    """Report a command-line mistake (bad option value, unknown option) as one line; exit 2."""
+    where = f"{error.ctx.command_path}: " if error.ctx is not None else ""
+    hint = f" (see '{error.ctx.command_path} --help')" if error.ctx is not None else ""
+    return fail(f"{where}{error.format_message()}{hint}")
 
 
 class LazyGroup(TyperGroup):
@@ -48,6 +95,25 @@ class LazyGroup(TyperGroup):
         super().__init__(**attrs)
         self._loaded: dict[str, Any] = {}
         self._listing = False
+        plain_types(self)
+
+    def make_context(self, info_name: str | None, args: list[str], parent: Any = None, **extra: Any) -> Any:
+        """Parse the group's own options; a mistake in them is one line on stderr and exit 2."""
+        try:
+            return super().make_context(info_name, args, parent=parent, **extra)
+        except NoArgsIsHelpError:
+            raise
+        except UsageError as exc:
+            raise usage_error_line(exc) from None
+
+    def invoke(self, ctx: typer.Context) -> Any:
+        """Run the chosen verb; a usage mistake anywhere below is one line on stderr and exit 2."""
+        try:
+            return super().invoke(ctx)
+        except NoArgsIsHelpError:
+            raise
+        except UsageError as exc:
+            raise usage_error_line(exc) from None
 
     def list_commands(self, ctx: typer.Context) -> list[str]:
         """Return the eager commands, then the lazy verbs, in declaration order."""
