@@ -4,24 +4,21 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 from rich.console import Console
 from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from pipelines.data.importer import LogImportError, import_file
-from pipelines.data.recording import Recording, RecordingError, read_recording
-from pipelines.data.summary import RecordingSummary, summarize
-from pipelines.dynamics.robot import RobotModelError
+from fleet.errors import non_empty, user_errors
+
+if TYPE_CHECKING:
+    from pipelines.data.recording import Recording
+    from pipelines.data.summary import RecordingSummary
 
 _STAGES = {"reading": "reading the log", "observer": "computing τ_MOB (momentum observer)",
            "writing": "writing the recording"}
-
-
-def _fail(message: str) -> typer.Exit:
-    Console(stderr=True).print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
-    return typer.Exit(code=2)
 
 
 def import_cmd(
@@ -29,23 +26,25 @@ def import_cmd(
     out: Path = typer.Argument(..., help="recording to write (.parquet)"),
     map_file: Path = typer.Option(..., "--map", help="TOML column map (see deploy/import_maps/)"),
     urdf: Path = typer.Option(..., "--urdf", help="nominal robot model used by the momentum observer"),
-    serial: str | None = typer.Option(None, "--serial", help="override the map's unit serial"),
-    scenario: str | None = typer.Option(None, "--scenario", help="override the scenario name"),
+    serial: str | None = typer.Option(None, "--serial", callback=non_empty, help="override the map's unit serial"),
+    scenario: str | None = typer.Option(None, "--scenario", callback=non_empty, help="override the scenario name"),
 ) -> None:
     """Import a real controller log into a recording, computing τ_MOB with the given URDF."""
+    from pipelines.data.importer import LogImportError, import_file
+    from pipelines.data.recording import RecordingError
+    from pipelines.data.summary import summarize
+    from pipelines.dynamics.robot import RobotModelError
+
     console = Console()
-    with Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(),
-                  console=console, transient=True) as progress:
+    with user_errors(LogImportError, RecordingError, RobotModelError), \
+            Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(),
+                     console=console, transient=True) as progress:
         task = progress.add_task("starting", total=None)
 
         def stage(name: str) -> None:
             progress.update(task, description=_STAGES.get(name, name))
 
-        try:
-            recording = import_file(source, map_file, urdf, out, serial=serial, scenario=scenario,
-                                    progress=stage)
-        except (LogImportError, RecordingError, RobotModelError) as exc:
-            raise _fail(str(exc)) from None
+        recording = import_file(source, map_file, urdf, out, serial=serial, scenario=scenario, progress=stage)
     console.print(f"wrote [bold]{out}[/] ({len(recording)} samples at {recording.header.rate_hz:g} Hz)",
                   soft_wrap=True)
     _print_summary(console, recording, summarize(recording))
@@ -56,10 +55,11 @@ def inspect_cmd(
     as_json: bool = typer.Option(False, "--json", help="print header and summary as JSON"),
 ) -> None:
     """Print a recording's header and summary statistics (tracking errors, events, τ_MOB spread)."""
-    try:
+    from pipelines.data.recording import RecordingError, read_recording
+    from pipelines.data.summary import summarize
+
+    with user_errors(RecordingError):
         recording = read_recording(file)
-    except RecordingError as exc:
-        raise _fail(str(exc)) from None
     summary = summarize(recording)
     if as_json:
         payload = {"header": recording.header.model_dump(mode="json"),

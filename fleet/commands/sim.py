@@ -4,27 +4,28 @@ from __future__ import annotations
 
 import tomllib
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from pipelines.data.recording import RecordingError, write_recording
-from pipelines.dynamics.robot import RobotModelError
-from pipelines.sim.config import SimConfigError, TwinConfig, twin_config
-from pipelines.sim.fleet import load_fleet_config, plan_fleet, read_manifest, run_fleet
-from pipelines.sim.runner import Session, simulate
-from pipelines.sim.scenarios import SCENARIOS
+from fleet.errors import finite, non_empty, user_errors
+
+if TYPE_CHECKING:
+    from pipelines.sim.config import TwinConfig
 
 sim_app = typer.Typer(help="Digital twin: simulate a unit's session or a whole fleet.", no_args_is_help=True)
-_ERRORS = (SimConfigError, RecordingError, RobotModelError)
 
 
-def _fail(message: str) -> typer.Exit:
-    Console(stderr=True).print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
-    return typer.Exit(code=2)
+def _errors() -> tuple[type[Exception], ...]:
+    """The exceptions a user's input (config, URDF, output path) can cause in the twin."""
+    from pipelines.data.recording import RecordingError
+    from pipelines.dynamics.robot import RobotModelError
+    from pipelines.sim.config import SimConfigError
+
+    return SimConfigError, RecordingError, RobotModelError
 
 
 def _progress(console: Console) -> Progress:
@@ -39,6 +40,8 @@ def _progress(console: Console) -> Progress:
 
 
 def _twin(robot: str, urdf: Path | None, config: Path | None) -> TwinConfig:
+    from pipelines.sim.config import SimConfigError, twin_config
+
     twin = twin_config(robot, urdf)
     if config is None:
         return twin
@@ -52,7 +55,7 @@ def _twin(robot: str, urdf: Path | None, config: Path | None) -> TwinConfig:
 @sim_app.command("unit")
 def unit_cmd(
     serial: str = typer.Option(
-        ..., "--serial", help="unit serial number (with the seed it defines the unit)"
+        ..., "--serial", callback=non_empty, help="unit serial number (with the seed it defines the unit)"
     ),
     out: Path = typer.Option(..., "--out", help="recording to write (.parquet)"),
     robot: str = typer.Option("ur5", "--robot", help="robot model preset: ur5 or m0609"),
@@ -60,17 +63,24 @@ def unit_cmd(
         "free_motion", "--scenario", help="scenario name (see `fleet sim scenarios`)"
     ),
     tool_kg: float = typer.Option(
-        0.0, "--tool-kg", help="tool mass at the flange, kg (declared to the model)"
+        0.0, "--tool-kg", callback=finite(0.0), help="tool mass at the flange, kg (declared to the model)"
     ),
-    minutes: float = typer.Option(1.0, "--minutes", help="session length, minutes of 1 kHz data"),
+    minutes: float = typer.Option(1.0, "--minutes", callback=finite(0.0, low_open=True),
+                                  help="session length, minutes of 1 kHz data"),
     seed: int = typer.Option(0, "--seed", help="fleet seed: the same serial and seed give the same unit"),
-    session: str = typer.Option("0", "--session", help="session name: another name, other moves and noise"),
+    session: str = typer.Option("0", "--session", callback=non_empty,
+                                help="session name: another name, other moves and noise"),
     urdf: Path | None = typer.Option(None, "--urdf", help="URDF of the arm (default: the preset's model)"),
     config: Path | None = typer.Option(None, "--config", help="TOML with twin config overrides"),
 ) -> None:
     """Simulate one session of one unit and write its recording (source='sim', truth_* columns)."""
+    import numpy as np
+
+    from pipelines.data.recording import write_recording
+    from pipelines.sim.runner import Session, simulate
+
     console = Console()
-    try:
+    with user_errors(*_errors()):
         twin = _twin(robot, urdf, config)
         spec = Session(serial, seed, scenario, tool_kg, minutes * 60.0, session=session)
         with _progress(console) as progress:
@@ -85,8 +95,6 @@ def unit_cmd(
 
             recording = simulate(twin, spec, progress=tick)
             write_recording(recording, out)
-    except _ERRORS as exc:
-        raise _fail(str(exc)) from None
     events = int(np.count_nonzero(np.diff(recording.collision.astype(np.int8)) == 1))
     console.print(
         f"wrote [bold]{out}[/]: {len(recording)} samples at {recording.header.rate_hz:g} Hz, "
@@ -102,8 +110,10 @@ def fleet_cmd(
     workers: int = typer.Option(1, "--workers", min=1, help="simulation processes to run at once"),
 ) -> None:
     """Simulate every unit and session of a fleet config; write recordings and a manifest."""
+    from pipelines.sim.fleet import load_fleet_config, plan_fleet, run_fleet
+
     console = Console()
-    try:
+    with user_errors(*_errors()):
         fleet = load_fleet_config(config)
         jobs = plan_fleet(fleet)
         total_s = sum(j.session.duration_s for j in jobs)
@@ -112,12 +122,12 @@ def fleet_cmd(
             manifest = run_fleet(
                 fleet, out, workers=workers, on_done=lambda e: progress.advance(task, e["duration_s"])
             )
-    except _ERRORS as exc:
-        raise _fail(str(exc)) from None
     _print_fleet(Console(width=max(console.width, 120)), fleet.fleet_seed, manifest)
 
 
 def _print_fleet(console: Console, seed: int, manifest: Path) -> None:
+    from pipelines.sim.fleet import read_manifest
+
     entries = read_manifest(manifest)["recordings"]
     table = Table(title=f"fleet seed {seed}: {len(entries)} recordings")
     for column in ("serial", "role", "split", "scenario", "tools kg", "minutes", "events", "labels %"):
@@ -143,6 +153,8 @@ def _print_fleet(console: Console, seed: int, manifest: Path) -> None:
 @sim_app.command("scenarios")
 def scenarios_cmd() -> None:
     """List the registered scenarios and their tags."""
+    from pipelines.sim.scenarios import SCENARIOS
+
     console = Console()
     for name in SCENARIOS.names():
         spec = SCENARIOS.get(name)

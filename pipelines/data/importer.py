@@ -210,6 +210,8 @@ class _Columns:
                                  f"(the file has {len(self.table.column_names)} columns)")
 
     def numeric(self, name: str) -> np.ndarray:
+        if self.table.num_rows == 0:
+            raise LogImportError(f"{self.source}: no data rows, only a header; a log needs at least 2 samples")
         column = self.table.column(name)
         kind = column.type
         if not (pa.types.is_integer(kind) or pa.types.is_floating(kind) or pa.types.is_boolean(kind)):

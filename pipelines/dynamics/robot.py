@@ -58,10 +58,13 @@ def resolve_urdf(robot: str | Path) -> Path:
     if str(robot).lower() in BUILTIN_URDFS:
         return example_robot_data_dir() / BUILTIN_URDFS[str(robot).lower()]
     path = Path(robot)
-    if not path.is_file():
-        raise RobotModelError(f"no URDF at {path} and no built-in robot named {robot!r} "
-                              f"(built-in: {', '.join(BUILTIN_URDFS)})")
-    return path
+    if path.is_file():
+        return path
+    builtin = ", ".join(BUILTIN_URDFS)
+    if isinstance(robot, Path) or path.suffix or len(path.parts) > 1:
+        raise RobotModelError(f"URDF file {path} does not exist (give an existing .urdf file or a built-in "
+                              f"robot name: {builtin})")
+    raise RobotModelError(f"no built-in robot named {robot!r} and no URDF file of that name (built-in: {builtin})")
 
 
 def file_sha256(path: Path) -> str:

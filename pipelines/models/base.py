@@ -90,8 +90,19 @@ def load_detector(directory: str | Path) -> Detector:
     meta = directory / DETECTOR_FILE
     if not meta.is_file():
         raise DetectorError(f"{directory}: not a detector directory (no {DETECTOR_FILE})")
-    payload = json.loads(meta.read_text())
+    try:
+        payload = json.loads(meta.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DetectorError(f"{meta}: not a readable detector file ({exc}); save the detector again "
+                            f"(fleet train --out)") from None
+    if not isinstance(payload, dict) or not isinstance(payload.get("config"), dict):
+        raise DetectorError(f"{meta}: incomplete, needs a 'type' and a 'config' object; save the detector "
+                            f"again (fleet train --out)")
     kind = payload.get("type")
     if kind not in _REGISTRY:
-        raise DetectorError(f"{directory}: unknown detector type {kind!r}; known: {sorted(_REGISTRY)}")
-    return _REGISTRY[kind].load_state(directory, payload["config"])
+        raise DetectorError(f"{meta}: unknown detector type {kind!r}; known: {sorted(_REGISTRY)}")
+    try:
+        return _REGISTRY[kind].load_state(directory, payload["config"])
+    except KeyError as exc:
+        raise DetectorError(f"{meta}: the {kind} config lacks {exc}; save the detector again "
+                            f"(fleet train --out)") from None

@@ -26,6 +26,7 @@ from pipelines.features import (
     DEFAULT_INPUT_VERSION,
     N_STEPS,
     STEP_S,
+    FeatureError,
     MinMaxScaler,
     feature_names,
     input_features_block,
@@ -159,7 +160,7 @@ class NeuralDetector(Detector):
         except (RuntimeError, OSError, KeyError) as exc:
             raise DetectorError(f"{weights}: weights do not fit a {cls.network_kind} network "
                                 f"({exc})") from None
-        detector.scaler = MinMaxScaler.load(directory / SCALER_FILE)
+        detector.scaler = _load_scaler(directory / SCALER_FILE)
         if detector.scaler.input_version != detector.input_version:
             raise DetectorError(f"{directory}: scaler is for {detector.scaler.input_version}, model for "
                                 f"{detector.input_version}")
@@ -190,6 +191,18 @@ class CNN1DDetector(NeuralDetector):
 
 NEURAL_DETECTORS: dict[str, type[NeuralDetector]] = {"mnn": MNNDetector, "fc": FCDetector,
                                                      "cnn1d": CNN1DDetector}
+
+
+def _load_scaler(path: Path) -> MinMaxScaler:
+    """Read a detector's scaler.json; DetectorError naming the file if it is missing or malformed."""
+    try:
+        return MinMaxScaler.load(path)
+    except FeatureError as exc:
+        message = str(exc) if str(path) in str(exc) else f"{path}: {exc}"
+        raise DetectorError(f"{message}; save the detector again (fleet train --out)") from None
+    except (AttributeError, TypeError, ValueError) as exc:
+        raise DetectorError(f"{path}: not a min-max scaler of 6 joints x features ({exc}); save the detector "
+                            f"again (fleet train --out)") from None
 
 
 def _tiled_affine(scaler: MinMaxScaler) -> tuple[torch.Tensor, torch.Tensor]:
