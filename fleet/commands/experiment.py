@@ -9,6 +9,7 @@ from pathlib import Path
 import typer
 from rich.console import Console
 
+from fleet.errors import user_errors
 from pipelines.data.recording import RecordingError
 from pipelines.experiments.datasets import ExperimentDataError
 from pipelines.experiments.runner import EXPERIMENTS, ExperimentError, RunSettings, run_experiments
@@ -47,12 +48,9 @@ def _run(name: str, scale: float, out: Path, seeds: int, max_epochs: int | None,
     command = command_line(name, scale, out, seeds, max_epochs, robot, serial, fleet_seed)
     settings = RunSettings(scale=scale, out_dir=out, work_dir=work, seeds=seeds, max_epochs=max_epochs,
                            robot=robot, serial=serial, fleet_seed=fleet_seed, jobs=jobs, command=command)
-    try:
+    with user_errors(ExperimentError, ExperimentDataError, ExperimentTrainingError, RecordingError, DetectorError,
+                     SimConfigError):
         written = run_experiments([name], settings, log)
-    except (ExperimentError, ExperimentDataError, ExperimentTrainingError, RecordingError, DetectorError,
-            SimConfigError) as exc:
-        Console(stderr=True).print(f"[bold red]error:[/] {exc}", highlight=False)
-        raise typer.Exit(code=2) from None
     for path in written:
         console.print(f"wrote [bold]{path}[/]")
 
@@ -61,7 +59,8 @@ def _make_command(name: str, summary: str) -> Callable[..., None]:
     """Return the typer command of one experiment (typer reads its signature for the options)."""
     def command(
         scale: float = typer.Option(0.05, "--scale", help="share of the paper's data (1 = Tables I/II)"),
-        out: Path = typer.Option(Path("docs/experiments"), "--out", help="folder for <experiment>.md/.json"),
+        out: Path = typer.Option(Path("runs/experiments/tables"), "--out",
+                                 help="folder for <experiment>.md/.json (the committed ones: docs/experiments)"),
         seeds: int = typer.Option(3, "--seeds", help="models per configuration (the paper averages 3)"),
         max_epochs: int | None = typer.Option(None, "--max-epochs", help="epoch cap (default: trainer's)"),
         work: Path = typer.Option(Path("runs/experiments"), "--work", help="cache of recordings and models"),
@@ -103,7 +102,8 @@ def transfer(
     target_train: Path | None = typer.Option(None, "--target-train",
                                              help="the target's own training data (Table VII reference model)"),
     baseline: Path | None = typer.Option(None, "--baseline", help="fine-tuning baseline (default: trained here)"),
-    out: Path = typer.Option(Path("docs/experiments"), "--out", help="folder for transfer.md / transfer.json"),
+    out: Path = typer.Option(Path("runs/transfer/tables"), "--out",
+                             help="folder for transfer.md / transfer.json (the committed ones: docs/experiments)"),
     work: Path = typer.Option(Path("runs/transfer"), "--work", help="cache of models, scores and jobs"),
     seeds: int = typer.Option(1, "--seeds", help="networks per line (the paper averages 3)"),
     baseline_epochs: int = typer.Option(15, "--baseline-epochs", help="epochs of every trained baseline"),
@@ -134,13 +134,10 @@ def transfer(
     def log(message: str) -> None:
         console.print(f"[dim]{time.perf_counter() - started:7.1f} s[/] {message}", highlight=False)
 
-    try:
+    with user_errors(TransferError, TransferDataError, FinetuneJobError, MixtureError, ExperimentTrainingError,
+                     RecordingError, DetectorError, SimConfigError):
         if render_only:
             console.print(f"wrote [bold]{rerender(out)}[/] from {out / 'transfer.json'}")
             return
         md, js = run_transfer(part, settings, log)
-    except (TransferError, TransferDataError, FinetuneJobError, MixtureError, ExperimentTrainingError,
-            RecordingError, DetectorError, SimConfigError) as exc:
-        Console(stderr=True).print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
-        raise typer.Exit(code=2) from None
     console.print(f"wrote [bold]{md}[/] and [bold]{js}[/]")

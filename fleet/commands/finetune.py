@@ -12,12 +12,19 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from fleet.errors import discard_if_failed, fail, finite, user_errors
 from pipelines.acceptance.gates import GateFileError
 from pipelines.atomic import write_json_atomic
 from pipelines.data.recording import RecordingError
+from pipelines.jobs.finetune_job import (
+    FinetuneJobError,
+    FinetuneJobSpec,
+    FinetuneResult,
+    manifest_extra,
+    run_finetune_job,
+)
 from pipelines.models import DetectorError
 from pipelines.train.finetune import FINETUNE_DEFAULTS
-from pipelines.jobs.finetune_job import FinetuneJobError, FinetuneJobSpec, FinetuneResult, manifest_extra, run_finetune_job
 from pipelines.train.mixture import MixtureError
 
 
@@ -29,8 +36,14 @@ def _ratio(text: str) -> float | str:
     except ValueError:
         raise typer.BadParameter(f"collision ratio must be 'auto' or a number like 0.025, got {text!r}") from None
     if not 0 <= value <= 1:
-        raise typer.BadParameter(f"collision ratio must lie in [0, 1], got {value}")
+        raise typer.BadParameter(f"collision ratio must be 'auto' or a number in [0, 1], got {value:g}")
     return value
+
+
+def _checked_ratio(text: str) -> str:
+    """Option callback: refuse a bad --collision-ratio while parsing, before the job starts."""
+    _ratio(text)
+    return text
 
 
 def finetune_cmd(
@@ -38,15 +51,18 @@ def finetune_cmd(
     target: list[Path] = typer.Option(..., "--target", help="the unit's free-motion upload, in time order"),
     source_collisions: list[Path] = typer.Option(..., "--source-collisions", help="source collision recordings"),
     out: Path = typer.Option(..., "--out", help="job folder: verdict.json, job.json, curves.csv, model.onnx"),
-    collision_ratio: str = typer.Option("0.025", "--collision-ratio", help="r_col, or 'auto' (line search)"),
+    collision_ratio: str = typer.Option("0.025", "--collision-ratio", callback=_checked_ratio,
+                                        help="r_col, or 'auto' (line search)"),
     gates: Path | None = typer.Option(None, "--gates", help="gate file (TOML); default: the packaged gates"),
-    holdout_minutes: float = typer.Option(15.0, "--holdout-minutes", help="last minutes of the upload, never trained"),
+    holdout_minutes: float = typer.Option(15.0, "--holdout-minutes", callback=finite(0.0, low_open=True),
+                                          help="last minutes of the upload, never trained"),
     calibrate_threshold: bool = typer.Option(False, "--calibrate-threshold", help="choose the unit's threshold"),
     freeze_modules: bool = typer.Option(False, "--freeze-modules", help="train only the concatenate network"),
     source_free_ratio: float = typer.Option(0.1, "--source-free-ratio", min=0.0,
                                             help="source free-motion windows per target window (0 = the paper)"),
     max_epochs: int = typer.Option(FINETUNE_DEFAULTS["max_epochs"], "--max-epochs", min=1),
-    lr: float = typer.Option(FINETUNE_DEFAULTS["lr"], "--lr", help="fine-tuning learning rate"),
+    lr: float = typer.Option(FINETUNE_DEFAULTS["lr"], "--lr", callback=finite(0.0, low_open=True),
+                             help="fine-tuning learning rate"),
     batch_size: int = typer.Option(FINETUNE_DEFAULTS["batch_size"], "--batch-size", min=2,
                                    help="windows per fine-tuning step"),
     threads: int = typer.Option(FINETUNE_DEFAULTS["num_threads"], "--threads", min=1,
@@ -55,25 +71,29 @@ def finetune_cmd(
     model_version: str = typer.Option("candidate", "--model-version", help="written into the ONNX metadata"),
 ) -> None:
     """Fine-tune on the data mixture, check the acceptance gates, export model.onnx only if they pass."""
-    err = Console(stderr=True)
-    try:
+    with discard_if_failed(out), user_errors(FinetuneJobError, MixtureError, RecordingError, DetectorError,
+                                             GateFileError):
         spec = FinetuneJobSpec(baseline=baseline, target=target, source_collisions=source_collisions, out=out,
                                gates=gates, collision_ratio=_ratio(collision_ratio), holdout_minutes=holdout_minutes,
                                calibrate_threshold=calibrate_threshold, freeze_modules=freeze_modules,
                                source_free_ratio=source_free_ratio, max_epochs=max_epochs, lr=lr,
                                batch_size=batch_size, threads=threads, seed=seed,
                                model_version=model_version)
-        result = run_finetune_job(spec)
-    except (FinetuneJobError, MixtureError, RecordingError, DetectorError, GateFileError) as exc:
-        err.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
-        raise typer.Exit(code=2) from None
-    except Exception:  # Python's own exit status 1 would read as "rejected by gates" to the station
-        err.print_exception()
-        err.print("[bold red]error:[/] the job failed unexpectedly (traceback above); exit 2", highlight=False)
-        raise typer.Exit(code=2) from None
+        result = _run_job(spec)
     write_json_atomic(out / "manifest_extra.json", manifest_extra(result, spec))
     _print(result)
     raise typer.Exit(code=0 if result.accepted else 1)
+
+
+def _run_job(spec: FinetuneJobSpec) -> FinetuneResult:
+    """Run the job; an unexpected failure prints its traceback and exits 2, never Python's 1 ("rejected")."""
+    try:
+        return run_finetune_job(spec)
+    except (FinetuneJobError, MixtureError, RecordingError, DetectorError, GateFileError):
+        raise
+    except Exception:
+        Console(stderr=True).print_exception()
+        raise fail("the fine-tune job failed unexpectedly (traceback above)") from None
 
 
 def _print(result: FinetuneResult) -> None:

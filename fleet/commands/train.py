@@ -7,10 +7,7 @@ from pathlib import Path
 import typer
 from rich.console import Console
 
-from pipelines.data.recording import RecordingError
-from pipelines.features import FeatureError
-from pipelines.models import DetectorError, NeuralDetector, detector_types
-from pipelines.train import TrainConfigError, train_detector
+from fleet.errors import fail, user_errors
 
 
 def train_cmd(
@@ -28,21 +25,21 @@ def train_cmd(
     threads: int = typer.Option(2, "--threads", min=1, help="torch CPU threads"),
 ) -> None:
     """Train a detector on labelled recordings and save it (load it with `fleet evaluate --model`)."""
-    err = Console(stderr=True)
+    from pipelines.data.recording import RecordingError
+    from pipelines.features import FeatureError
+    from pipelines.models import DetectorError, NeuralDetector, detector_types
+    from pipelines.train import TrainConfigError, train_detector
+
     known = detector_types()
     if detector not in known:
-        err.print(f"[bold red]error:[/] unknown detector {detector!r}; known: {', '.join(sorted(known))}")
-        raise typer.Exit(code=2)
+        raise fail(f"--detector: unknown detector {detector!r}; known: {', '.join(sorted(known))}")
     options: dict[str, object] = {}
     if issubclass(known[detector], NeuralDetector):
         options = {"preset": preset, "batch_size": batch_size, "lr": lr, "num_threads": threads}
-    try:
+    with user_errors(RecordingError, FeatureError, TrainConfigError, DetectorError):
         files = [*data, *(more or [])]
         model = train_detector(detector, input_version, files, out, max_epochs=max_epochs, seed=seed,
                                **{k: v for k, v in options.items() if v is not None})
-    except (RecordingError, FeatureError, TrainConfigError, DetectorError) as exc:
-        err.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
-        raise typer.Exit(code=2) from None
     summary = model.config().get("training", {})
     line = f"trained {detector} → {out}"
     if summary:
