@@ -18,7 +18,7 @@ from pipelines.models.base import DetectorError
 from pipelines.sim.config import SimConfigError
 
 experiment_app = typer.Typer(
-    help="Regenerate reference/003's single-robot tables on a twin unit, next to the paper's numbers.",
+    help="Regenerate reference/003's tables on twin units, next to the paper's numbers.",
     no_args_is_help=True,
 )
 
