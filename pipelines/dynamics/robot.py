@@ -62,8 +62,8 @@ def resolve_urdf(robot: str | Path) -> Path:
         return path
     builtin = ", ".join(BUILTIN_URDFS)
     if isinstance(robot, Path) or path.suffix or len(path.parts) > 1:
-        raise RobotModelError(f"URDF file {path} does not exist (give an existing .urdf file or a built-in "
-                              f"robot name: {builtin})")
+        raise RobotModelError(f"no URDF file at {path} (give an existing .urdf file or a built-in robot "
+                              f"name: {builtin})")
     raise RobotModelError(f"no built-in robot named {robot!r} and no URDF file of that name (built-in: {builtin})")
 
 

@@ -104,7 +104,7 @@ CASES = [
      ["--collision-ratio", "in [0, 1]", "1.5"]),
     ("import-missing-urdf", lambda f: ["import", str(_csv(f.root / "three.csv", 3)), str(f.root / "x.parquet"),
                                        "--map", str(MAP), "--urdf", str(f.root / "none.urdf")],
-     ["URDF file", "none.urdf", "does not exist", "built-in robot name"]),
+     ["no URDF file at", "none.urdf", "an existing .urdf file or a built-in robot name: ur5"]),
     ("import-header-only-csv", lambda f: ["import", str(_csv(f.root / "header.csv", 0)), str(f.root / "x.parquet"),
                                           "--map", str(MAP), "--urdf", "ur5"],
      ["header.csv", "no data rows", "at least 2 samples"]),
