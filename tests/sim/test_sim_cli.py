@@ -75,7 +75,7 @@ def test_sim_unit_errors_are_one_clear_line(tmp_path) -> None:
         (["--scenario", "fly"], "unknown scenario 'fly'"),
         (["--robot", "kuka"], "no twin preset for robot 'kuka'"),
         (["--robot", "m0609", "--urdf", str(tmp_path / "none.urdf")], "pass a URDF path"),
-        (["--minutes", "0"], "duration must be > 0"),
+        (["--minutes", "0"], "'--minutes': must be a finite number > 0, got 0"),
     ]
     for extra, message in cases:
         result = runner.invoke(
