@@ -42,16 +42,17 @@ def user_errors(*kinds: type[Exception]) -> Iterator[None]:
 
 @contextmanager
 def discard_if_failed(folder: Path) -> Iterator[None]:
-    """Remove `folder` when the block raises and the folder did not exist before it.
+    """Remove `folder` when the block raises, if the block created it and wrote no file into it.
 
-    A failed job then leaves no empty or half-written output folder behind; a folder that
-    existed before (the user's) is never touched.
+    A job that fails before it writes anything then leaves no empty output folder behind; what a
+    job did write (a verdict, its log) stays as evidence, and a folder that existed before the
+    block (the user's) is never touched.
     """
     existed = folder.exists()
     try:
         yield
     except BaseException:
-        if not existed and folder.is_dir():
+        if not existed and folder.is_dir() and not any(p.is_file() for p in folder.rglob("*")):
             shutil.rmtree(folder, ignore_errors=True)
         raise
 

@@ -159,3 +159,18 @@ def test_a_model_on_data_like_its_training_data_gives_no_warning(files: Files) -
     result = runner.invoke(app, ["evaluate", "--model", str(files.mob), str(files.free)], prog_name="fleet")
     assert result.exit_code == 0, result.output
     assert "warning:" not in result.stderr
+
+
+def test_what_a_failed_job_wrote_stays_as_evidence(tmp_path: Path) -> None:
+    from fleet.errors import discard_if_failed
+
+    out = tmp_path / "job"
+    with pytest.raises(RuntimeError), discard_if_failed(out):
+        (out / "tries").mkdir(parents=True)
+        (out / "verdict.json").write_text("{}")
+        raise RuntimeError("export failed after the verdict")
+    assert (out / "verdict.json").read_text() == "{}"
+    with pytest.raises(RuntimeError), discard_if_failed(tmp_path / "empty"):
+        (tmp_path / "empty" / "tries").mkdir(parents=True)
+        raise RuntimeError("failed before writing anything")
+    assert not (tmp_path / "empty").exists()
