@@ -15,7 +15,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import typer
-from typer._click.exceptions import NoArgsIsHelpError, UsageError
 from typer.core import TyperCommand, TyperGroup
 
 from fleet.errors import fail
@@ -79,7 +78,14 @@ def plain_types(command: Any) -> None:
         plain_types(sub)
 
 
-def usage_error_line(error: UsageError) -> typer.Exit:
+def is_usage_error(error: BaseException) -> bool:
+    """True for a command-line mistake (click's UsageError family, exit status 2), not for the help
+    page that a verb called without arguments shows (typer's public API exports neither class)."""
+    return (isinstance(error, typer.TyperException) and getattr(error, "exit_code", None) == 2
+            and hasattr(error, "ctx") and type(error).__name__ != "NoArgsIsHelpError")
+
+
+def usage_error_line(error: Any) -> typer.Exit:
     """Report a command-line mistake (bad option value, unknown option) as one line; exit 2."""
     where = f"{error.ctx.command_path}: " if error.ctx is not None else ""
     hint = f" (see '{error.ctx.command_path} --help')" if error.ctx is not None else ""
@@ -101,18 +107,18 @@ class LazyGroup(TyperGroup):
         """Parse the group's own options; a mistake in them is one line on stderr and exit 2."""
         try:
             return super().make_context(info_name, args, parent=parent, **extra)
-        except NoArgsIsHelpError:
-            raise
-        except UsageError as exc:
+        except typer.TyperException as exc:
+            if not is_usage_error(exc):
+                raise
             raise usage_error_line(exc) from None
 
     def invoke(self, ctx: typer.Context) -> Any:
         """Run the chosen verb; a usage mistake anywhere below is one line on stderr and exit 2."""
         try:
             return super().invoke(ctx)
-        except NoArgsIsHelpError:
-            raise
-        except UsageError as exc:
+        except typer.TyperException as exc:
+            if not is_usage_error(exc):
+                raise
             raise usage_error_line(exc) from None
 
     def list_commands(self, ctx: typer.Context) -> list[str]:
