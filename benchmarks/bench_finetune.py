@@ -30,7 +30,7 @@ from pathlib import Path
 from pipelines.data.recording import read_recording
 from pipelines.jobs.finetune_job import FinetuneJobSpec, run_finetune_job
 from pipelines.sim.fleet import read_manifest
-from pipelines.train.finetune import FINETUNE_DEFAULTS
+from pipelines.train.config import FINETUNE_DEFAULTS
 
 BUDGET_S = 120.0
 

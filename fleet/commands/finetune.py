@@ -24,7 +24,7 @@ from pipelines.jobs.finetune_job import (
     run_finetune_job,
 )
 from pipelines.models import DetectorError
-from pipelines.train.finetune import FINETUNE_DEFAULTS
+from pipelines.train.config import FINETUNE_DEFAULTS
 from pipelines.train.mixture import MixtureError
 
 

@@ -25,7 +25,8 @@ from pipelines.evaluate.scoring import evaluate_detectors, score_recordings
 from pipelines.export import OnnxArtifactError, export_detector, load_onnx_detector, score_recording_onnx
 from pipelines.models.base import load_detector
 from pipelines.models.neural import NeuralDetector
-from pipelines.train.finetune import FINETUNE_DEFAULTS, finetune_network
+from pipelines.train.config import FINETUNE_DEFAULTS
+from pipelines.train.finetune import finetune_network
 from pipelines.train.fit import training_software
 from pipelines.train.mixture import (
     MixtureError,

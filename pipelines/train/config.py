@@ -54,3 +54,11 @@ def resolve_config(preset: str = "fast", **overrides: Any) -> TrainConfig:
     except ValidationError as exc:
         where, msg = first_error(exc, "config")
         raise TrainConfigError(f"invalid training option {where}: {msg}") from None
+
+
+#: Fine-tuning defaults (the job's): 20 epochs of batch 2048 on 2 threads, Adam 8e-4 with cosine decay.
+#: The paper fine-tunes at a five times smaller learning rate than it trains (lr 2e-4 at batch 512
+#: here); batch 2048 scales that by 4 (linear scaling, fixed before measuring). On the twin it
+#: detects at least as well in about half the wall time (docs/experiments/finetune-schedule.md).
+FINETUNE_DEFAULTS: dict[str, Any] = {"lr": 8e-4, "max_epochs": 20, "batch_size": 2048, "schedule": "cosine",
+                                     "val_fraction": 0.0, "num_threads": 2}

@@ -18,17 +18,10 @@ import lightning.pytorch as pl
 from torch import nn
 
 from pipelines.models.neural import NeuralDetector
-from pipelines.train.config import TrainConfig, resolve_config
+from pipelines.train.config import FINETUNE_DEFAULTS, TrainConfig, resolve_config
 from pipelines.train.data import TensorBatches, WindowSet
 from pipelines.train.fit import _load_best, _trainer, training_context, training_software
 from pipelines.train.module import ClassifierModule
-
-#: Fine-tuning defaults (the job's): 20 epochs of batch 2048 on 2 threads, Adam 8e-4 with cosine decay.
-#: The paper fine-tunes at a five times smaller learning rate than it trains (lr 2e-4 at batch 512
-#: here); batch 2048 scales that by 4 (linear scaling, fixed before measuring). On the twin it
-#: detects at least as well in about half the wall time (docs/experiments/finetune-schedule.md).
-FINETUNE_DEFAULTS: dict[str, Any] = {"lr": 8e-4, "max_epochs": 20, "batch_size": 2048, "schedule": "cosine",
-                                     "val_fraction": 0.0, "num_threads": 2}
 
 EpochProbe = Callable[[int, NeuralDetector], dict[str, Any]]
 
