@@ -5,7 +5,8 @@
 Each r_i is a first-order low-pass (cut-off k0_i rad/s) of the disturbance τ_ext + τ_f that the
 nominal model does not explain. Discretized with the explicit rule used on real controllers: the
 integral is advanced with the previous residual, so one update costs one crba, one Coriolis and one
-gravity evaluation.
+gravity evaluation; the products and the recursion of one streaming update run as one compiled
+step, so a 1 kHz loop pays for the three pinocchio calls and little else.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from pipelines.dynamics.friction import compiled
 from pipelines.dynamics.robot import N_JOINTS, RobotModel
 
 #: Default observer gain per joint, 1/s (the real M0609 figures in DESIGN.md §4 use 20 /s at 100 Hz).
@@ -53,13 +55,39 @@ class MomentumObserver:
 
     def update(self, q: np.ndarray, qdot: np.ndarray, tau_m: np.ndarray) -> np.ndarray:
         """Advance one sample with measured q (rad), q̇ (rad/s), motor torque (Nm); return τ_MOB (Nm)."""
-        p, beta = self.momentum_and_beta(q, qdot)
-        if self._p0 is None:
-            self._p0 = p
-            return self._r.copy()
-        self._integral += self.dt_s * (tau_m - beta + self._r)
-        self._r = self.k0 * (p - self._p0 - self._integral)
+        q = np.asarray(q, dtype=np.float64)
+        qdot = np.asarray(qdot, dtype=np.float64)
+        upper = pin.crba(self.model, self.data, q)
+        coriolis = pin.computeCoriolisMatrix(self.model, self.data, q, qdot)
+        gravity = pin.computeGeneralizedGravity(self.model, self.data, q)
+        started = self._p0 is not None
+        if not started:
+            self._p0 = np.zeros(N_JOINTS)
+        _observer_step(upper, coriolis, gravity, qdot, np.asarray(tau_m, dtype=np.float64), self.dt_s, self.k0,
+                       self._p0, self._integral, self._r, started)
         return self._r.copy()
+
+
+@compiled
+def _observer_step(upper: np.ndarray, coriolis: np.ndarray, gravity: np.ndarray, qdot: np.ndarray,
+                   tau_m: np.ndarray, dt_s: float, k0: np.ndarray, p0: np.ndarray, integral: np.ndarray,
+                   r: np.ndarray, started: bool) -> None:
+    """One observer update in place: p = M q̇ (M from crba's upper triangle), β = g − Cᵀ q̇, then r.
+
+    Before the first sample of a segment (`started` false) it only records p0; r stays 0.
+    """
+    for i in range(N_JOINTS):
+        p = 0.0
+        c = 0.0
+        for j in range(N_JOINTS):
+            m_ij = upper[i, j] if i <= j else upper[j, i]
+            p += m_ij * qdot[j]
+            c += coriolis[j, i] * qdot[j]
+        if not started:
+            p0[i] = p
+            continue
+        integral[i] += dt_s * ((tau_m[i] - (gravity[i] - c)) + r[i])
+        r[i] = k0[i] * (p - p0[i] - integral[i])
 
 
 def momentum_observer(robot: RobotModel, q: np.ndarray, qdot: np.ndarray, tau_m: np.ndarray, dt_s: float,
