@@ -24,8 +24,6 @@ if TYPE_CHECKING:
     from pipelines.export.onnx_artifact import OnnxDetector
 
 MODEL_FILE = "model.onnx"
-#: Features computed from the tick's signals; the rest are signals themselves.
-_DIFFERENCES = {"q_err": ("q_d", "q"), "dq_err": ("dq_d", "dq")}
 
 
 class RuntimeInputError(ValueError):
@@ -47,20 +45,20 @@ class RuntimeDetector:
 
     def __init__(self, detector: OnnxDetector, robot: RobotModel, settings: RuntimeSettings) -> None:
         from pipelines.dynamics.observer import MomentumObserver
-        from pipelines.features import feature_names, window_spacing, window_span
+        from pipelines.features import feature_names
+        from pipelines.features.streaming import StreamingWindow
 
         self.detector = detector
         self.robot = robot
         self.settings = settings
         self.features = feature_names(detector.feature_version)
-        self.spacing = window_spacing(settings.rate_hz)
-        self.span = window_span(self.spacing)
+        self._check_window_shape()
         self.observer = MomentumObserver(robot, 1.0 / settings.rate_hz, np.asarray(settings.observer_gain))
         self.scorer = detector.window_scorer()
-        self._check_window_shape()
+        self.windows = StreamingWindow(detector.feature_version, settings.rate_hz, out=self.scorer.window[0])
+        self.span = self.windows.span
         self._threshold = np.float32(settings.threshold)
         self._cf_samples = _cf_samples(settings.cf_ms, settings.rate_hz)
-        self._allocate()
         self.reset()
 
     @classmethod
@@ -98,18 +96,10 @@ class RuntimeDetector:
             raise RuntimeInputError(f"model window {list(self.detector.window_shape)} does not fit its feature "
                                     f"version {self.detector.feature_version} (expected {list(expected)})")
 
-    def _allocate(self) -> None:
-        joints, n_features, length = 6, len(self.features), self.span + 1
-        self._ring = np.zeros((joints, length, n_features), dtype=np.float32)
-        offsets = np.arange(-self.span, 1, self.spacing)  # oldest step first
-        self._gather = (np.arange(length)[:, None] + offsets[None, :]) % length  # [slot, steps]
-        self._window = self.scorer.window[0].reshape(joints, len(offsets), n_features)
-        self._signals = {name: np.zeros(joints, dtype=np.float32) for name in ("q", "dq", "q_d", "dq_d", "tau_m")}
-
     def reset(self) -> None:
         """Start a new segment (start-up, a gap, an observer restart): no alarm until a window is full."""
         self.observer.reset()
-        self._since_start = 0
+        self.windows.reset()
         self._above = 0
         self.tau_mob = np.zeros(6)
 
@@ -117,33 +107,17 @@ class RuntimeDetector:
              tau_m: np.ndarray) -> tuple[float, bool]:
         """Advance one control period with q, q_d (rad), q̇, q̇_d (rad/s), τ_m (Nm); return (P(collision), alarm).
 
-        The signals are taken as float32, as the unit's recorder writes them.
+        The signals (arrays of 6) are rounded to float32 first, as the unit's recorder stores them.
         """
-        signals = self._signals
-        for name, value in (("q", q), ("dq", qdot), ("q_d", q_d), ("dq_d", qdot_d), ("tau_m", tau_m)):
-            signals[name][:] = value
-        self.tau_mob = self.observer.update(signals["q"], signals["dq"], signals["tau_m"])
-        slot = self._since_start % (self.span + 1)
-        self._push(self._ring[:, slot, :])
-        self._since_start += 1
-        if self._since_start <= self.span:
+        windows = self.windows
+        windows.stage(q, qdot, q_d, qdot_d, tau_m)
+        staged = windows.staged
+        self.tau_mob = self.observer.update(staged[0], staged[1], staged[4])
+        if not windows.push(self.tau_mob):
             return 0.0, False
-        np.take(self._ring, self._gather[slot], axis=1, out=self._window, mode="clip")
         probability = self.scorer.score_bound()
         self._above = self._above + 1 if np.float32(probability) > self._threshold else 0
         return probability, self._above >= self._cf_samples
-
-    def _push(self, row: np.ndarray) -> None:
-        """Write this sample's features [6, F] (float32) into the ring buffer."""
-        signals = self._signals
-        for f, name in enumerate(self.features):
-            if name == "tau_mob":
-                row[:, f] = self.tau_mob
-            elif name in _DIFFERENCES:
-                reference, measured = _DIFFERENCES[name]
-                np.subtract(signals[reference], signals[measured], out=row[:, f])
-            else:
-                row[:, f] = signals[name]
 
     def replay(self, recording: Recording) -> np.ndarray:
         """Run the tick loop over a recording (restarting at its segment starts); return alarms bool [n]."""
