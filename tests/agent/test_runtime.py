@@ -119,3 +119,44 @@ def test_a_file_that_is_not_a_model_is_refused(tmp_path, trained):
     bad.write_bytes(b"not a model")
     with pytest.raises(RuntimeInputError, match="not a readable ONNX file"):
         RuntimeDetector.from_installed(tmp_path, trained.robot)
+
+
+def test_a_model_installed_from_a_signed_offer_runs_on_the_unit(trained, tmp_path):
+    """The installer's folder is what the runtime loads: offer → verify → install → detect."""
+    from fleet.agent.installer import ModelInstaller
+    from registry.api import Registry
+
+    with Registry.open_home(tmp_path / "home") as registry:
+        registry.keygen(actor="test")
+        manifest = registry.publish(trained.model, name="unit/RT-1", kind="unit", serial="RT-1", actor="test")
+        installer = ModelInstaller(tmp_path / "unit", registry.keys.trusted_keys(), serial="RT-1")
+        installed = installer.install(trained.model.read_bytes(), manifest.model_dump_json())
+    runtime = RuntimeDetector.from_installed(installer.current().model_dir, trained.robot)
+    assert installed.version == 1 and runtime.settings.threshold == trained.threshold
+    assert np.array_equal(runtime.replay(trained.recording), _offline_alarms(trained.model, trained.recording, 3.0)[0])
+
+
+@pytest.mark.real_data
+def test_replay_parity_on_the_real_m0609_log_at_100_hz(m0609_sample, tmp_path):
+    """The imported 100 Hz logs: windows of 5 consecutive samples, τ_MOB from the import's nominal model."""
+    from pipelines.data.importer import import_log, load_import_map
+    from pipelines.dynamics.robot import load_robot
+    from pipelines.train import train_detector
+
+    imap = load_import_map(Path(__file__).resolve().parents[2] / "deploy" / "import_maps" / "doosan_m0609.toml")
+    urdf = m0609_sample / "m0609.urdf"
+    rec = import_log(m0609_sample / "random_collision_log4.csv", imap, urdf)
+    unit = imap.unit
+    robot = load_robot(urdf, rotor_inertia=unit.rotor_inertia, tool=Tool(unit.tool_mass_kg, unit.tool_com_m))
+    detector = train_detector("mnn", "ver4", [rec], max_epochs=3, seed=0, num_threads=1, batch_size=256)
+    threshold = float(np.quantile(detector.score(rec)[~rec.collision], 0.97))
+    model = export_detector(detector, tmp_path / "model.onnx", [rec], model_version="t", threshold=threshold,
+                            cf_ms=30, training_data_sha256=[])
+    runtime = RuntimeDetector.from_installed(model, robot, rate_hz=rec.header.rate_hz,
+                                             observer_gain=rec.header.observer_gain)
+    alarms, _, tau_mob = runtime.replay_trace(rec)
+    expected = _offline_alarms(model, rec, 30.0)[0]
+    assert runtime.span == 4 and expected.any()
+    assert np.array_equal(alarms, expected), f"{np.count_nonzero(alarms != expected)} samples differ"
+    column = rec.signals["tau_mob"].astype(np.float64)
+    assert np.all(np.abs(tau_mob - column).max(axis=0) <= 1e-4 * np.abs(column).max(axis=0) + 1e-4)
