@@ -1,1 +1,1 @@
-"""What runs on (or beside) a unit: recorder/uploader, model installer, 1 kHz detector runtime."""
+"""What runs on (or beside) a unit: the station program, uploader, model installer and runtime detector."""
