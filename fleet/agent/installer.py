@@ -348,4 +348,23 @@ def _check_onnx(artifact: bytes, manifest: Manifest, scratch: Path) -> None:
     if serial is not None and serial != manifest.serial:
         raise InstallRefused("metadata_mismatch", f"{manifest.ref}: the ONNX file says serial {serial!r}, "
                              f"the manifest {manifest.serial!r}")
+    _check_contract(manifest, detector.metadata)
+
+
+def _check_contract(manifest: Manifest, metadata: Mapping[str, str]) -> None:
+    """Refuse a file whose model version, threshold, input layout or feature version differ from the signed contract."""
+    contract = manifest.contract
+    if contract is None:
+        return
+    stated = {"model_version": contract.model_version, "threshold": contract.threshold,
+              "input_layout": contract.input_layout, "feature_version": contract.feature_version}
+    found: dict[str, object] = {key: metadata.get(key) for key in stated}
+    try:
+        found["threshold"] = float(str(found["threshold"]))
+    except ValueError:
+        pass
+    differing = [f"{key} {found[key]!r} (contract: {value!r})" for key, value in stated.items() if found[key] != value]
+    if differing:
+        raise InstallRefused("metadata_mismatch", f"{manifest.ref}: the ONNX file differs from the signed contract "
+                             f"in {', '.join(differing)}")
 

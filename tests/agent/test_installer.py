@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import base64
+import hashlib
 import json
 import os
 from pathlib import Path
 
 import numpy as np
+import onnx
 import pytest
 import torch
 
@@ -15,6 +17,7 @@ import fleet.agent.installer as inst
 from fleet.agent.installer import InstallRefused, ModelInstaller
 from pipelines.export import ScoringGraph, export_onnx
 from registry.api import Registry
+from registry.manifest import ArtifactRef, load_manifest
 from registry.signing import sign_manifest
 
 SERIAL = "UR5-0042"
@@ -126,7 +129,7 @@ def test_tampered_unsigned_or_untrusted_offers_are_refused_with_their_code(tmp_p
     forged = base64.b64encode(bytes(64)).decode()
     assert _refusal(installer, artifact, _edit(manifest, signature__value=forged)) == "signature"
     assert _refusal(installer, artifact, _edit(manifest, signature__key_id="0" * 16)) == "untrusted_key"
-    assert _refusal(installer, artifact, _edit(manifest, schema_version=2)) == "bad_manifest"
+    assert _refusal(installer, artifact, _edit(manifest, schema_version=99)) == "bad_manifest"
     assert _refusal(installer, artifact, "{not json") == "bad_manifest"
     assert installer.current().version == 1
 
@@ -148,26 +151,42 @@ def test_models_for_another_unit_or_older_versions_are_refused(tmp_path, offers)
     assert _installer(tmp_path, offers, allow_downgrade=True).install(*offers.offer(1)).version == 1
 
 
+def _metadata_of(artifact: bytes) -> dict[str, str]:
+    try:
+        return {p.key: p.value for p in onnx.load_model_from_string(artifact).metadata_props}
+    except Exception:  # noqa: BLE001 - not an ONNX file: nothing to record
+        return {}
+
+
+def _signed_by_the_registry(offers: Offers, artifact: bytes, serial: str = SERIAL,
+                            metadata: dict[str, str] | None = None) -> str:
+    """A manifest for `artifact` signed with the registry's own key, as a registry that skipped its checks would."""
+    template = offers.manifests[0]
+    recorded = _metadata_of(artifact) if metadata is None else metadata
+    ref = ArtifactRef(sha256=hashlib.sha256(artifact).hexdigest(), size=len(artifact), onnx_metadata=recorded)
+    unsigned = template.model_copy(update={"artifact": ref, "signature": None, "name": f"unit/{serial}",
+                                           "serial": serial, "version": 9, "contract": None})
+    return sign_manifest(unsigned, offers.registry.keys.private_key()).model_dump_json()
+
+
 def test_signed_files_that_are_not_a_fitting_onnx_model_are_refused(tmp_path, offers):
-    reg = offers.registry
-    garbage = reg.publish(b"\x00not onnx" * 50, name="unit/UR5-0099", kind="unit", serial="UR5-0099", actor="t")
-    installer = ModelInstaller(tmp_path / "g", offers.trusted, serial="UR5-0099")
-    assert _refusal(installer, b"\x00not onnx" * 50, garbage.model_dump_json()) == "not_onnx"
-    other_serial = _onnx(tmp_path, 7, {**META, "serial": "UR5-0098"})
-    mislabelled = reg.publish(other_serial, name="unit/UR5-0097", kind="unit", serial="UR5-0097", actor="t")
+    """The unit re-checks what the registry checks at publication: a signature alone is not enough."""
+    garbage = b"\x00not onnx" * 50
+    assert _refusal(_installer(tmp_path, offers), garbage, _signed_by_the_registry(offers, garbage)) == "not_onnx"
+    for_another_unit = _onnx(tmp_path, 7, {**META, "serial": "UR5-0098"})
     installer = ModelInstaller(tmp_path / "m", offers.trusted, serial="UR5-0097")
-    assert _refusal(installer, other_serial, mislabelled.model_dump_json()) == "metadata_mismatch"
-
-
-def test_an_artifact_whose_metadata_differs_from_what_was_signed_is_refused(tmp_path, offers):
-    """A manifest signed by the registry's key but recorded from other metadata than the file's."""
-    artifact, _ = offers.offer(1)
-    manifest = offers.manifests[0]
-    recorded = {**manifest.artifact.onnx_metadata, "threshold": "0.5"}
-    unsigned = manifest.model_copy(update={"artifact": manifest.artifact.model_copy(update={"onnx_metadata": recorded}),
-                                           "signature": None})
-    signed = sign_manifest(unsigned, offers.registry.keys.private_key())
-    assert _refusal(_installer(tmp_path, offers), artifact, signed.model_dump_json()) == "metadata_mismatch"
+    offer = _signed_by_the_registry(offers, for_another_unit, serial="UR5-0097")
+    assert _refusal(installer, for_another_unit, offer) == "metadata_mismatch"
+    good = offers.artifacts[0]
+    other_threshold = {**_metadata_of(good), "threshold": "0.5"}
+    offer = _signed_by_the_registry(offers, good, metadata=other_threshold)
+    assert _refusal(_installer(tmp_path, offers), good, offer) == "metadata_mismatch"
+    contract = offers.manifests[0].contract.model_copy(update={"threshold": 0.5})
+    offer = json.loads(_signed_by_the_registry(offers, good))
+    offer.update(contract=contract.model_dump(), signature=None)
+    resigned = sign_manifest(load_manifest(offer), offers.registry.keys.private_key()).model_dump_json()
+    assert _refusal(_installer(tmp_path, offers), good, resigned) == "metadata_mismatch"
+    assert _installer(tmp_path, offers).install(good, _signed_by_the_registry(offers, good)).version == 9
 
 
 @pytest.mark.parametrize("failing_step", ["write", "rename", "pointer"])
