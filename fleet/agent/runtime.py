@@ -111,8 +111,8 @@ class RuntimeDetector:
         """
         windows = self.windows
         windows.stage(q, qdot, q_d, qdot_d, tau_m)
-        staged = windows.staged
-        self.tau_mob = self.observer.update(staged[0], staged[1], staged[4])
+        measured = windows.measured
+        self.tau_mob = self.observer.update(measured[0], measured[1], measured[2])
         if not windows.push(self.tau_mob):
             return 0.0, False
         probability = self.scorer.score_bound()

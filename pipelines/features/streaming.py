@@ -33,13 +33,16 @@ def feature_sources(version: str) -> tuple[np.ndarray, np.ndarray]:
 
 @compiled
 def _stage(q: np.ndarray, dq: np.ndarray, q_d: np.ndarray, dq_d: np.ndarray, tau_m: np.ndarray,
-           staged: np.ndarray) -> None:
+           staged: np.ndarray, measured: np.ndarray) -> None:
     for j in range(staged.shape[1]):
         staged[0, j] = np.float32(q[j])
         staged[1, j] = np.float32(dq[j])
         staged[2, j] = np.float32(q_d[j])
         staged[3, j] = np.float32(dq_d[j])
         staged[4, j] = np.float32(tau_m[j])
+        measured[0, j] = staged[0, j]
+        measured[1, j] = staged[1, j]
+        measured[2, j] = staged[4, j]
 
 
 @compiled
@@ -84,6 +87,8 @@ class StreamingWindow:
         offsets = np.arange(-self.span, 1, self.spacing)  # oldest step first
         self._gather = (np.arange(length)[:, None] + offsets[None, :]) % length  # [slot, steps]
         self.staged = np.zeros((len(SIGNALS), N_JOINTS), dtype=np.float32)
+        #: the staged q, q̇ and τ_m (float32-rounded) in float64, what the momentum observer takes
+        self.measured = np.zeros((3, N_JOINTS))
         self.reset()
 
     def reset(self) -> None:
@@ -92,7 +97,7 @@ class StreamingWindow:
 
     def stage(self, q: np.ndarray, dq: np.ndarray, q_d: np.ndarray, dq_d: np.ndarray, tau_m: np.ndarray) -> None:
         """Take one sample's q, q_d (rad), q̇, q̇_d (rad/s), τ_m (Nm), rounded to float32 into `staged`."""
-        _stage(q, dq, q_d, dq_d, tau_m, self.staged)
+        _stage(q, dq, q_d, dq_d, tau_m, self.staged, self.measured)
 
     def push(self, tau_mob: np.ndarray) -> bool:
         """Add the staged sample with its τ_MOB (Nm); return whether `window` now holds a full window."""
