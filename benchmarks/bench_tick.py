@@ -108,14 +108,17 @@ def parts(runtime: RuntimeDetector, robot_data: pin.Data) -> dict[str, Callable[
 
 
 def interleaved(calls: dict[str, Callable[[int, dict[str, np.ndarray]], object]], rec: Recording, ticks: int,
-                rounds: int) -> dict[str, np.ndarray]:
-    """Time each call over the recording's samples in `rounds` interleaved rounds; return µs per call."""
+                rounds: int, clock: Callable[[], int] = time.perf_counter_ns) -> dict[str, np.ndarray]:
+    """Time each call over the recording's samples in `rounds` interleaved rounds; return µs per call.
+
+    `clock`: wall clock by default; `time.thread_time_ns` leaves out time the scheduler gave to
+    other processes (it costs about 1–2 µs a read, included in its figures).
+    """
     s, n = rec.signals, len(rec)
     out: dict[str, list[float]] = {name: [] for name in calls}
     for call in calls.values():  # warm-up (numba dispatch, onnxruntime arenas, a full window)
         for k in range(200):
             call(k, s)
-    clock = time.perf_counter_ns
     for r in range(rounds):
         for name, call in calls.items():
             times = out[name]
@@ -154,7 +157,12 @@ def main() -> None:
         print(f"MNN Ver4 at {runtime.settings.rate_hz:g} Hz, window {list(runtime.detector.window_shape)}, "
               f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs, onnxruntime {ort.__version__}, "
               f"pinocchio {pin.__version__}, {args.ticks} calls per line")
-        report(interleaved(parts(runtime, runtime.robot.model.createData()), rec, args.ticks, args.rounds))
+        calls = parts(runtime, runtime.robot.model.createData())
+        report(interleaved(calls, rec, args.ticks, args.rounds))
+        whole = next(iter(calls))
+        cpu = interleaved({whole: calls[whole]}, rec, args.ticks, 1, clock=time.thread_time_ns)[whole]
+        print(f"{'whole tick, thread CPU time':<46} p50 {np.median(cpu):6.1f} µs  p99 {np.percentile(cpu, 99):6.1f} µs"
+              f"  (wall-clock p99 on a shared VM is the scheduler's time slice; this leaves it out)")
 
 
 if __name__ == "__main__":
