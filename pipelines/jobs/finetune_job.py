@@ -14,7 +14,7 @@ import hashlib
 import json
 import shutil
 from pathlib import Path
-from typing import Any, Literal, NamedTuple
+from typing import Any, Final, Literal, NamedTuple
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -26,7 +26,9 @@ from pipelines.evaluate.scoring import evaluate_detectors, score_recordings
 from pipelines.export import OnnxArtifactError, export_detector, load_onnx_detector, score_recording_onnx
 from pipelines.models.base import load_detector
 from pipelines.models.neural import NeuralDetector
-from pipelines.train.finetune import FINETUNE_DEFAULTS, finetune_network
+from pipelines.train.config import FINETUNE_DEFAULTS
+from pipelines.train.finetune import finetune_network
+from pipelines.train.fit import training_software
 from pipelines.train.mixture import (
     MixtureError,
     TimeSplit,
@@ -38,7 +40,7 @@ from pipelines.train.mixture import (
     split_target,
 )
 
-JOB_SCHEMA_VERSION = 1
+JOB_SCHEMA_VERSION: Final = 1
 THRESHOLD_CANDIDATES = (0.99, 0.995, 0.998, 0.999, 0.9995, 0.9998, 0.9999)
 
 
@@ -392,7 +394,8 @@ def manifest_extra(result: FinetuneResult, spec: FinetuneJobSpec, parent: tuple[
                                                          "holdout_minutes": spec.holdout_minutes,
                                                          "source_free_ratio": spec.source_free_ratio,
                                                          "batch_size": spec.batch_size}},
-        "description": f"fine-tuned from {spec.baseline} on {len(spec.target)} target recording(s)"}
+        "description": f"fine-tuned from {spec.baseline} on {len(spec.target)} target recording(s)",
+        "software": training_software()}
     if parent is not None:
         extra["parent"] = {"name": parent[0], "version": parent[1]}
     return extra
