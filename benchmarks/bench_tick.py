@@ -27,12 +27,12 @@ import numpy as np
 import onnxruntime as ort
 import pinocchio as pin
 import torch
+from pipelines.models.nn import build_network
 
 from fleet.agent.runtime import RuntimeDetector
 from pipelines.data.recording import Recording
 from pipelines.dynamics.robot import Tool
 from pipelines.export import INPUT_NAME, OUTPUT_NAME, ScoringGraph, export_onnx
-from pipelines.models.nn import build_network
 from pipelines.sim import Session, simulate, twin_config
 from pipelines.sim.runner import nominal_model
 

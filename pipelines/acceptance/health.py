@@ -13,7 +13,7 @@ not a rejection. With the defaults a joint is flagged from about 2× (or ½×) t
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Final, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -21,7 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from pipelines.data.recording import N_JOINTS, Recording
 from pipelines.dynamics.friction import friction_regressors
 
-HEALTH_SCHEMA_VERSION = 1
+HEALTH_SCHEMA_VERSION: Final = 1
 #: Columns of the eq. 18 regressors used here: sgn(q̇) while moving, rest level, breakaway, q̇ while moving.
 _COLUMNS = (0, 1, 2, 4)
 _STRIDE = 10  # fit at 100 Hz from 1 kHz data, as training does
