@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import base64
 import binascii
+import json
 import sqlite3
 from collections.abc import Mapping
 
@@ -41,19 +42,21 @@ def _describe(row: tuple[object, ...]) -> str:
     return f"{row[3]} {target}".strip()
 
 
-def check_audit_log(conn: sqlite3.Connection, trusted: Mapping[str, Ed25519PublicKey]) -> tuple[int, int, list[str]]:
-    """Walk the hash chain; return (events, unchained legacy events, problems naming each bad event)."""
+def check_audit_log(conn: sqlite3.Connection,
+                    trusted: Mapping[str, Ed25519PublicKey]) -> tuple[int, set[int], list[str]]:
+    """Walk the hash chain; return (events, ids of unchained legacy events, problems naming each bad event)."""
     rows = db.event_rows(conn)
     problems: list[str] = []
-    previous, legacy, chained, expected_id = db.GENESIS_HASH, 0, False, None
+    previous, legacy, chained, expected_id = db.GENESIS_HASH, set(), False, None
     for row in rows:
         event_id, name = int(str(row[0])), f"audit event {row[0]} ({_describe(row)})"
         digest = db.event_hash(row)
         if expected_id is not None and event_id != expected_id:
             problems.append(f"audit events {expected_id}..{event_id - 1} are missing (deleted)")
         expected_id = event_id + 1
-        if row[11] is None and not chained:
-            legacy, previous = legacy + 1, digest
+        if row[9] is None and row[11] is None and not chained:  # written before the chain existed
+            legacy.add(event_id)
+            previous = digest
             continue
         chained = True
         if row[11] is None:
@@ -83,8 +86,13 @@ def _alias_targets(moves: list[db.AuditEvent]) -> dict[tuple[str, str], int]:
     return {key: stack[-1] for key, stack in stacks.items() if stack}
 
 
-def check_records(conn: sqlite3.Connection) -> list[str]:
-    """Return where the models and aliases tables disagree with the audit log that explains them."""
+def check_records(conn: sqlite3.Connection, legacy: set[int]) -> list[str]:
+    """Return where the models and aliases tables disagree with the audit log that explains them.
+
+    A model whose signed manifest is schema 2 or later was published by a registry that chains every
+    event, so its publish event cannot be among the `legacy` (unchained) ones: a log whose chain was
+    stripped shows here.
+    """
     everything = db.events(conn)
     publishes = {(e.name, e.to_version): e for e in everything if e.action == "publish"}
     problems = []
@@ -97,6 +105,9 @@ def check_records(conn: sqlite3.Connection) -> list[str]:
             problems.append(f"{ref}: published_by is {row.published_by!r}, the audit log says {event.actor!r}")
         if event.at.isoformat() != row.published_at:
             problems.append(f"{ref}: published_at is {row.published_at}, the audit log says {event.at.isoformat()}")
+        if event.id in legacy and json.loads(row.manifest_json).get("schema_version", 1) >= 2:
+            problems.append(f"{ref}: its publish event {event.id} is unchained, but its manifest comes from a "
+                            "registry that chains every event (the chain was stripped)")
         if row.artifact_sha256 not in event.reason:
             problems.append(f"{ref}: artifact {row.artifact_sha256[:12]} is not the one its publish event names")
     replayed = _alias_targets([e for e in everything if e.action in db.ALIAS_MOVES])

@@ -129,11 +129,11 @@ def verify_models(registry: Registry, refs: Sequence[ModelRef] | None = None) ->
     with registry.db.read() as conn:
         rows = db.list_models(conn) if refs is None else _rows_named(conn, refs)
         events, legacy, chain = audit.check_audit_log(conn, trusted)
-        records = audit.check_records(conn)
+        records = audit.check_records(conn, legacy)
     cache: dict[tuple[str, int], str | None] = {}
     problems = [p for row in rows for p in check_model(row, registry.store, trusted, cache)]
     problems += [Problem(ref="audit log", what="audit", detail=d) for d in chain + records]
-    return VerifyReport(checked=len(rows), problems=problems, events=events, unchained_events=legacy)
+    return VerifyReport(checked=len(rows), problems=problems, events=events, unchained_events=len(legacy))
 
 
 def collect_garbage(registry: Registry, *, dry_run: bool, actor: str,

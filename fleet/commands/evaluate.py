@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import tempfile
 from pathlib import Path
+from typing import Any
 
 import typer
 from rich.console import Console
@@ -14,10 +16,54 @@ from pipelines.evaluate.scoring import evaluate_detectors
 from pipelines.models import DetectorError, load_detector
 
 
+class OnnxMember:
+    """A shipped ONNX artifact scored like a detector: P(collision) per sample of a recording."""
+
+    def __init__(self, artifact: Any) -> None:
+        self.artifact = artifact
+
+    def score(self, recording: Any) -> Any:
+        """Return P(collision) per sample from the artifact itself (onnxruntime)."""
+        from pipelines.export import score_recording_onnx
+
+        return score_recording_onnx(self.artifact, recording)
+
+
+def _load_member(spec: str, home: Path | None, scratch: Path) -> Any:
+    """A detector directory, an .onnx file, or a registry reference (NAME@ALIAS, NAME:VERSION), verified."""
+    from pipelines.export import load_onnx_detector
+
+    path = Path(spec)
+    if path.is_dir():
+        return load_detector(path)
+    if path.is_file():
+        return OnnxMember(load_onnx_detector(path))
+    from registry import Registry, RegistryError, parse_ref
+
+    try:
+        with Registry.open_home(home, create=False) as reg:
+            exported = reg.export(parse_ref(spec), scratch / str(len(list(scratch.iterdir()))))
+    except RegistryError as exc:
+        raise DetectorError(f"--model {spec}: not a detector folder or .onnx file, and the registry says: {exc}") \
+            from None
+    return OnnxMember(load_onnx_detector(exported.artifact))
+
+
+def _threshold(members: list[Any], given: float | None) -> float:
+    """The threshold given, else the one every ONNX member was accepted with, else 0.99."""
+    if given is not None:
+        return given
+    stated = {m.artifact.threshold for m in members if isinstance(m, OnnxMember)}
+    return stated.pop() if len(stated) == 1 and all(isinstance(m, OnnxMember) for m in members) else 0.99
+
+
 def evaluate_cmd(
     files: list[Path] = typer.Argument(..., help="recordings to score (.parquet)"),
-    model: list[Path] = typer.Option(..., "--model", help="detector directory; repeat for a K-member AND ensemble"),
-    threshold: float = typer.Option(0.99, "--threshold", help="alarm when P(collision) exceeds this"),
+    model: list[str] = typer.Option(..., "--model", help="detector directory, model.onnx, or a registry "
+                                    "reference (unit/SN@production); repeat for a K-member AND ensemble"),
+    home: Path | None = typer.Option(None, "--home", envvar="FLEET_HOME", help="fleet state directory (registry)"),
+    threshold: float | None = typer.Option(None, "--threshold", help="alarm when P(collision) exceeds this "
+                                           "(default: the ONNX artifact's own, else 0.99)"),
     cf_ms: float = typer.Option(3.0, "--cf-ms", help="continuous filter t_c in ms (1 = none)"),
     grace_ms: float = typer.Option(50.0, "--grace-ms", help="an alarm this long after a collision still detects it"),
     onset_tolerance_ms: float = typer.Option(0.0, "--onset-tolerance-ms",
@@ -26,12 +72,15 @@ def evaluate_cmd(
 ) -> None:
     """Score recordings at their own rate and report events, DF, DD, FPn/h with 95 % bounds, per tool."""
     err = Console(stderr=True)
+    from pipelines.export import OnnxArtifactError
+
     try:
-        detectors = [load_detector(path) for path in model]
-        recordings = [read_recording(path) for path in files]
-        report = evaluate_detectors(detectors, recordings, threshold=threshold, cf_ms=cf_ms, grace_ms=grace_ms,
-                                    onset_tolerance_ms=onset_tolerance_ms)
-    except (DetectorError, RecordingError, EvaluationInputError) as exc:
+        with tempfile.TemporaryDirectory(prefix="fleet-evaluate-") as scratch:
+            detectors = [_load_member(spec, home, Path(scratch)) for spec in model]
+            recordings = [read_recording(path) for path in files]
+            report = evaluate_detectors(detectors, recordings, threshold=_threshold(detectors, threshold),
+                                        cf_ms=cf_ms, grace_ms=grace_ms, onset_tolerance_ms=onset_tolerance_ms)
+    except (DetectorError, RecordingError, EvaluationInputError, OnnxArtifactError) as exc:
         err.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
         raise typer.Exit(code=2) from None
     Console().print(render_report(report))

@@ -15,9 +15,15 @@ from rich.table import Table
 from pipelines.acceptance.gates import GateFileError
 from pipelines.atomic import write_json_atomic
 from pipelines.data.recording import RecordingError
+from pipelines.jobs.finetune_job import (
+    FinetuneJobError,
+    FinetuneJobSpec,
+    FinetuneResult,
+    manifest_extra,
+    run_finetune_job,
+)
 from pipelines.models import DetectorError
 from pipelines.train.finetune import FINETUNE_DEFAULTS
-from pipelines.jobs.finetune_job import FinetuneJobError, FinetuneJobSpec, FinetuneResult, manifest_extra, run_finetune_job
 from pipelines.train.mixture import MixtureError
 
 
@@ -53,8 +59,18 @@ def finetune_cmd(
                                 help="torch CPU threads while fine-tuning"),
     seed: int = typer.Option(0, "--seed"),
     model_version: str = typer.Option("candidate", "--model-version", help="written into the ONNX metadata"),
+    publish: bool = typer.Option(False, "--publish", help="publish an accepted model to the registry (signed)"),
+    baseline_ref: str | None = typer.Option(None, "--baseline-ref", help="the baseline in the registry, e.g. "
+                                            "mnn-ur5@production (recorded as parent; needed with --publish)"),
+    alias: str = typer.Option("candidate", "--alias", help="alias set on the published model (release policy)"),
+    actor: str | None = typer.Option(None, "--actor", help="who publishes, for the audit log (default: OS user)"),
+    home: Path | None = typer.Option(None, "--home", envvar="FLEET_HOME", help="fleet state directory (registry)"),
 ) -> None:
-    """Fine-tune on the data mixture, check the acceptance gates, export model.onnx only if they pass."""
+    """Fine-tune on the data mixture, check the acceptance gates, export model.onnx only if they pass;
+    with --publish, publish it to the registry through the checked path."""
+    if publish and baseline_ref is None:
+        raise typer.BadParameter("--publish needs --baseline-ref (e.g. mnn-ur5@production)")
+    parent = _parent(home, baseline_ref)  # before the job: a wrong reference should not cost a fine-tune
     err = Console(stderr=True)
     try:
         spec = FinetuneJobSpec(baseline=baseline, target=target, source_collisions=source_collisions, out=out,
@@ -71,9 +87,43 @@ def finetune_cmd(
         err.print_exception()
         err.print("[bold red]error:[/] the job failed unexpectedly (traceback above); exit 2", highlight=False)
         raise typer.Exit(code=2) from None
-    write_json_atomic(out / "manifest_extra.json", manifest_extra(result, spec))
+    write_json_atomic(out / "manifest_extra.json", manifest_extra(result, spec, parent=parent))
     _print(result)
+    if publish and result.accepted:
+        _publish(result, spec, home, baseline_ref or "", alias, actor)
     raise typer.Exit(code=0 if result.accepted else 1)
+
+
+def _parent(home: Path | None, baseline_ref: str | None) -> tuple[str, int] | None:
+    """Resolve --baseline-ref to (name, version) for the manifest; exit 2 if the registry lacks it."""
+    if baseline_ref is None:
+        return None
+    from registry import Registry, RegistryError, parse_ref
+
+    try:
+        with Registry.open_home(home, create=False) as reg:
+            parent = reg.resolve(parse_ref(baseline_ref))
+    except RegistryError as exc:
+        Console(stderr=True).print(f"error: {exc}", markup=False, highlight=False, soft_wrap=True)
+        raise typer.Exit(code=2) from None
+    return parent.name, parent.version
+
+
+def _publish(result: FinetuneResult, spec: FinetuneJobSpec, home: Path | None, baseline_ref: str, alias: str,
+             actor: str | None) -> None:
+    """Publish the accepted model; exit 2 (nothing published) if the registry refuses it."""
+    from fleet.publish import publish_unit_model
+    from registry import Registry, RegistryError, default_actor
+
+    try:
+        with Registry.open_home(home, create=False) as reg:
+            manifest = publish_unit_model(reg, result, spec, baseline_ref=baseline_ref, alias=alias,
+                                          actor=actor or default_actor())
+    except RegistryError as exc:
+        Console(stderr=True).print(f"error: not published: {exc}", markup=False, highlight=False, soft_wrap=True)
+        raise typer.Exit(code=2) from None
+    Console().print(f"published {manifest.ref} (sha256 {manifest.artifact.sha256[:12]}), alias {alias}",
+                    markup=False, highlight=False)
 
 
 def _print(result: FinetuneResult) -> None:

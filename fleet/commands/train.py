@@ -26,8 +26,16 @@ def train_cmd(
     batch_size: int | None = typer.Option(None, "--batch-size", min=2, help="override the preset's batch"),
     lr: float | None = typer.Option(None, "--lr", help="override the preset's learning rate"),
     threads: int = typer.Option(2, "--threads", min=1, help="torch CPU threads"),
+    export: bool = typer.Option(False, "--export", help="also write OUT/model.onnx (signed-artifact format)"),
+    publish: str | None = typer.Option(None, "--publish", metavar="NAME",
+                                       help="export and publish as the next version of baseline NAME"),
+    alias: str | None = typer.Option(None, "--alias", help="alias to set on the published baseline"),
+    actor: str | None = typer.Option(None, "--actor", help="who publishes, for the audit log"),
+    home: Path | None = typer.Option(None, "--home", envvar="FLEET_HOME", help="fleet state directory (registry)"),
+    threshold: float = typer.Option(0.99, "--threshold", help="alarm threshold written into the ONNX"),
 ) -> None:
-    """Train a detector on labelled recordings and save it (load it with `fleet evaluate --model`)."""
+    """Train a detector on labelled recordings and save it (load it with `fleet evaluate --model`);
+    --export writes its ONNX artifact, --publish NAME puts it in the registry as a baseline."""
     err = Console(stderr=True)
     known = detector_types()
     if detector not in known:
@@ -49,3 +57,36 @@ def train_cmd(
         line += (f" ({summary['epochs_run']} epochs, {summary['train_windows']} training windows, "
                  f"best {summary['monitor']} {summary['best_score']:.4g})")
     Console().print(line, highlight=False, soft_wrap=True)
+    if export or publish:
+        _export_and_publish(model, files, out, publish, alias=alias, actor=actor, home=home, threshold=threshold)
+
+
+def _export_and_publish(model: object, files: list[Path], out: Path, name: str | None, *, alias: str | None,
+                        actor: str | None, home: Path | None, threshold: float) -> None:
+    """Write OUT/model.onnx (parity-checked) and, with a NAME, publish it through the checked path."""
+    import json
+
+    from fleet.publish import publish_baseline
+    from pipelines.data.recording import read_recording
+    from pipelines.export import OnnxArtifactError, export_detector
+    from registry import Registry, RegistryError, default_actor
+
+    err = Console(stderr=True)
+    if not isinstance(model, NeuralDetector):
+        err.print(f"error: only learned detectors export to ONNX, not {type(model).__name__}", markup=False)
+        raise typer.Exit(code=2)
+    hashes = [d["content_sha256"] for d in json.loads((out / "train_config.json").read_text())["data"]]
+    try:
+        path = export_detector(model, out / "model.onnx", [read_recording(p) for p in files[:2]],
+                               model_version=name or "baseline", threshold=threshold, cf_ms=3.0,
+                               training_data_sha256=hashes)
+        if name is not None:
+            with Registry.open_home(home, create=False) as reg:
+                manifest = publish_baseline(reg, path, out, name=name, actor=actor or default_actor(),
+                                            training_data_sha256=hashes, model_version=name,
+                                            threshold=threshold, alias=alias)
+    except (OnnxArtifactError, RegistryError) as exc:
+        err.print(f"error: {exc}", markup=False, highlight=False, soft_wrap=True)
+        raise typer.Exit(code=2) from None
+    done = f"exported {path}" + (f"; published {manifest.ref}" if name is not None else "")
+    Console().print(done, markup=False, highlight=False, soft_wrap=True)
