@@ -1,8 +1,9 @@
 """registry: the versioned model store of Cobot Fleet.
 
 Signed ONNX models addressed by sha256, with manifests (lineage, datasets, hyper-parameters, metrics,
-gate verdicts), monotonic versions per name, aliases with history, an audit log and a CLI
-(`fleet registry …`). It imports nothing from `fleet` or `pipelines`.
+gate verdicts, the artifact contract checked against the file), monotonic versions per name, aliases
+moved under a release policy, a hash-chained signed audit log and a CLI (`fleet registry …`). It
+imports nothing from `fleet` or `pipelines`.
 """
 
 from registry.api import ModelSummary, Registry, default_actor
@@ -10,13 +11,17 @@ from registry.db import AuditEvent
 from registry.diff import DiffEntry, ManifestDiff
 from registry.errors import (
     AliasHistoryError,
+    ArtifactError,
     ConfigError,
     DatabaseSchemaError,
+    DuplicateArtifactError,
     IntegrityError,
     InvalidReferenceError,
     ManifestError,
     NotFoundError,
+    PolicyError,
     RegistryError,
+    RegistryMissingError,
     SignatureError,
     SigningKeyError,
     StorageError,
@@ -26,6 +31,7 @@ from registry.home import registry_root, resolve_home
 from registry.maintenance import ExportResult, GcReport, Problem, VerifyReport, verify_export
 from registry.manifest import (
     SCHEMA_VERSION,
+    ArtifactContract,
     ArtifactRef,
     DatasetRef,
     HyperParameters,
@@ -36,17 +42,21 @@ from registry.manifest import (
     load_manifest,
     load_manifest_extra,
 )
+from registry.policy import PolicyRule, ReleasePolicy, gate_state, load_policy
 from registry.refs import ModelRef, parse_ref, unit_model_name
 from registry.signing import KeyInfo, verify_signed_artifact
 
 __all__ = [
     "SCHEMA_VERSION",
     "AliasHistoryError",
+    "ArtifactContract",
+    "ArtifactError",
     "ArtifactRef",
     "AuditEvent",
     "ConfigError",
     "DatabaseSchemaError",
     "DatasetRef",
+    "DuplicateArtifactError",
     "DiffEntry",
     "ExportResult",
     "GcReport",
@@ -62,9 +72,13 @@ __all__ = [
     "ModelSummary",
     "NotFoundError",
     "ParentRef",
+    "PolicyError",
+    "PolicyRule",
     "Problem",
     "Registry",
     "RegistryError",
+    "RegistryMissingError",
+    "ReleasePolicy",
     "Signature",
     "SignatureError",
     "SigningKeyError",
@@ -72,8 +86,10 @@ __all__ = [
     "UnknownSchemaVersionError",
     "VerifyReport",
     "default_actor",
+    "gate_state",
     "load_manifest",
     "load_manifest_extra",
+    "load_policy",
     "parse_ref",
     "registry_root",
     "resolve_home",

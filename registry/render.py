@@ -76,11 +76,13 @@ def cell(value: Any) -> Text:
 def model_table(models: Iterable[ModelSummary]) -> Table:
     """Table of model versions: name, version, kind, aliases, digest, who/when published.
 
+    Stored text folds onto more lines when a column is narrow; it is never cut short with '…'.
+
     (A unit model's serial is in its name, `unit/SN`; sizes and serials are in `show`.)
     """
     table = Table(title="Models")
     for column in ("name", "ver", "kind", "aliases", "sha256", "published", "by"):
-        table.add_column(column, justify="right" if column == "ver" else "left",
+        table.add_column(column, justify="right" if column == "ver" else "left", overflow="fold",
                          no_wrap=column in ("name", "ver", "kind", "sha256", "published"))
     for m in models:
         table.add_row(text(m.name), str(m.version), m.kind, text(", ".join(m.aliases) or "—"),
@@ -90,8 +92,8 @@ def model_table(models: Iterable[ModelSummary]) -> Table:
 
 def _pairs_table(title: str, pairs: Mapping[str, Any]) -> Table:
     table = Table(title=title, show_header=False)
-    table.add_column("field", style="bold")
-    table.add_column("value")
+    table.add_column("field", style="bold", overflow="fold")
+    table.add_column("value", overflow="fold")
     for key, value in pairs.items():
         table.add_row(text(key), cell(value))
     return table
@@ -120,7 +122,7 @@ def manifest_tables(manifest: Manifest, aliases: Mapping[str, int]) -> list[Tabl
     if manifest.datasets:
         datasets = Table(title="Datasets")
         for column in ("name", "role", "rows", "sha256"):
-            datasets.add_column(column)
+            datasets.add_column(column, overflow="fold")
         for d in manifest.datasets:
             datasets.add_row(text(d.name), cell(d.role), cell(d.rows), d.sha256[:SHORT_SHA])
         tables.append(datasets)
@@ -140,7 +142,7 @@ def diff_table(result: ManifestDiff, *, show_all: bool) -> Table:
     """Table of the fields that differ between A and B (all fields with `show_all`)."""
     table = Table(title=text(f"{result.a}  vs  {result.b}"))
     for column in ("section", "key", "A", "B", "Δ (B−A)"):
-        table.add_column(column, no_wrap=column in ("section", "key"))
+        table.add_column(column, no_wrap=column in ("section", "key"), overflow="fold")
     for e in result.entries if show_all else result.changes:
         table.add_row(e.section, Text(printable(e.key), style="" if e.changed else "dim"), cell(e.a), cell(e.b),
                       "" if e.delta is None or not e.changed else f"{e.delta:+.6g}")
@@ -151,7 +153,7 @@ def events_table(title: str, events: Iterable[AuditEvent]) -> Table:
     """Table of audit-log entries: when, who, what, model/alias, from → to, why."""
     table = Table(title=text(title))
     for column in ("#", "when", "who", "action", "target", "from", "to", "reason"):
-        table.add_column(column, no_wrap=column in ("#", "when", "action", "target"))
+        table.add_column(column, no_wrap=column in ("#", "when", "action"), overflow="fold")
     for e in events:
         target = f"{e.name}@{e.alias}" if e.alias else (e.name or "—")
         table.add_row(str(e.id), when(e.at), text(e.actor), e.action, text(target), cell(e.from_version),
@@ -163,7 +165,7 @@ def verify_table(report: VerifyReport) -> Table:
     """Table of verification problems: which model version, what part, what exactly."""
     table = Table(title=f"Verification: {len(report.problems)} problem(s) in {report.checked} version(s)")
     for column in ("model", "what", "problem"):
-        table.add_column(column, no_wrap=column != "problem")
+        table.add_column(column, no_wrap=column != "problem", overflow="fold")
     for p in report.problems:
         table.add_row(text(p.ref), p.what, text(p.detail))
     return table

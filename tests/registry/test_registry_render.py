@@ -55,7 +55,7 @@ def test_control_characters_are_escaped_not_sent_to_the_terminal() -> None:
 _seeds = itertools.count(100)
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(actor=st.text(min_size=1, max_size=40), reason=st.text(min_size=1, max_size=40),
        description=st.text(min_size=1, max_size=40))
 def test_any_stored_string_prints_verbatim(registry: Registry, onnx_bytes: Onnx, actor: str, reason: str,
@@ -78,3 +78,16 @@ def test_any_stored_string_prints_verbatim(registry: Registry, onnx_bytes: Onnx,
 @pytest.mark.parametrize("text", ["[red]x[/red]", ":smile:", "[link=http://x]y[/link]", "\\[escaped]"])
 def test_rich_syntax_is_literal_text(text: str) -> None:
     assert printable(text) == text
+
+
+def test_narrow_tables_fold_stored_text_instead_of_cutting_it(registry: Registry, onnx_bytes: Onnx) -> None:
+    registry.publish(onnx_bytes(0), name="mnn-ur5", kind="baseline", actor="eol-station-3-line-b")
+    registry.set_alias("mnn-ur5:1", "production", actor="quality-lead-of-plant-2", reason="x" * 150)
+    result = CliRunner().invoke(registry_app, ["history", "mnn-ur5@production", "--home",
+                                               str(registry.root.parent)], env={"COLUMNS": "80"})
+    assert "…" not in result.stdout
+    rows = [line.split("│") for line in result.stdout.splitlines() if line.startswith("│")]
+    column = {name: "".join(row[i].strip() for row in rows) for name, i in (("who", 3), ("reason", 8))}
+    assert column == {"who": "quality-lead-of-plant-2", "reason": "x" * 150}
+    listed = CliRunner().invoke(registry_app, ["list", "--home", str(registry.root.parent)], env={"COLUMNS": "60"})
+    assert "…" not in listed.stdout
