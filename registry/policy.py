@@ -73,7 +73,10 @@ def load_policy(path: Path | None = None, registry_dir: Path | None = None) -> R
         raise ConfigError(f"release policy {path} is not valid: {problems}") from None
 
 
-def gate_state(manifest: Manifest) -> str:
+GateState = Literal["accepted", "rejected", "missing"]
+
+
+def gate_state(manifest: Manifest) -> GateState:
     """Return 'accepted', 'rejected' or 'missing': the gate verdict a manifest records."""
     if not manifest.gate:
         return "missing"
