@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import json
+import tempfile
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import typer
 from rich.console import Console
@@ -15,11 +16,56 @@ if TYPE_CHECKING:
     from pipelines.data.recording import Recording
 
 
+class OnnxMember:
+    """A shipped ONNX artifact scored like a detector: P(collision) per sample of a recording."""
+
+    def __init__(self, artifact: Any) -> None:
+        self.artifact = artifact
+
+    def score(self, recording: Any) -> Any:
+        """Return P(collision) per sample from the artifact itself (onnxruntime)."""
+        from pipelines.export import score_recording_onnx
+
+        return score_recording_onnx(self.artifact, recording)
+
+
+def _load_member(spec: str, home: Path | None, scratch: Path) -> Any:
+    """A detector directory, an .onnx file, or a registry reference (NAME@ALIAS, NAME:VERSION), verified."""
+    from pipelines.export import load_onnx_detector
+    from pipelines.models import DetectorError, load_detector
+
+    path = Path(spec)
+    if path.is_dir():
+        return load_detector(path)
+    if path.is_file():
+        return OnnxMember(load_onnx_detector(path))
+    from registry import Registry, RegistryError, parse_ref
+
+    try:
+        with Registry.open_home(home, create=False) as reg:
+            exported = reg.export(parse_ref(spec), scratch / str(len(list(scratch.iterdir()))))
+    except RegistryError as exc:
+        raise DetectorError(f"--model {spec}: not a detector folder or .onnx file, and the registry says: {exc}") \
+            from None
+    return OnnxMember(load_onnx_detector(exported.artifact))
+
+
+def _threshold(members: list[Any], given: float | None) -> float:
+    """The threshold given, else the one every ONNX member was accepted with, else 0.99."""
+    if given is not None:
+        return given
+    stated = {m.artifact.threshold for m in members if isinstance(m, OnnxMember)}
+    return stated.pop() if len(stated) == 1 and all(isinstance(m, OnnxMember) for m in members) else 0.99
+
+
 def evaluate_cmd(
     files: list[Path] = typer.Argument(..., help="recordings to score (.parquet)"),
-    model: list[Path] = typer.Option(..., "--model", help="detector directory; repeat for a K-member AND ensemble"),
-    threshold: float = typer.Option(0.99, "--threshold", callback=finite(0.0, 1.0, low_open=True),
-                                    help="alarm when P(collision) exceeds this"),
+    model: list[str] = typer.Option(..., "--model", help="detector directory, model.onnx, or a registry "
+                                    "reference (unit/SN@production); repeat for a K-member AND ensemble"),
+    home: Path | None = typer.Option(None, "--home", envvar="FLEET_HOME", help="fleet state directory (registry)"),
+    threshold: float | None = typer.Option(None, "--threshold", callback=finite(0.0, 1.0, low_open=True),
+                                           help="alarm when P(collision) exceeds this "
+                                           "(default: the ONNX artifact's own, else 0.99)"),
     cf_ms: float = typer.Option(3.0, "--cf-ms", callback=finite(0.0),
                                 help="continuous filter t_c in ms (0 or 1 = none)"),
     grace_ms: float = typer.Option(50.0, "--grace-ms", callback=finite(0.0),
@@ -32,15 +78,18 @@ def evaluate_cmd(
     from pipelines.data.recording import RecordingError, read_recording
     from pipelines.evaluate import EvaluationInputError, render_report
     from pipelines.evaluate.scoring import evaluate_detectors
-    from pipelines.models import DetectorError, load_detector
+    from pipelines.export import OnnxArtifactError
+    from pipelines.models import DetectorError
 
-    with user_errors(DetectorError, RecordingError, EvaluationInputError):
-        detectors = [load_detector(path) for path in model]
+    with user_errors(DetectorError, RecordingError, EvaluationInputError, OnnxArtifactError), \
+            tempfile.TemporaryDirectory(prefix="fleet-evaluate-") as scratch:
+        detectors = [_load_member(spec, home, Path(scratch)) for spec in model]
         recordings = [read_recording(path) for path in files]
-        for path in model:
-            warn_if_trained_elsewhere(path, files, recordings)
-        report = evaluate_detectors(detectors, recordings, threshold=threshold, cf_ms=cf_ms, grace_ms=grace_ms,
-                                    onset_tolerance_ms=onset_tolerance_ms)
+        for spec in model:
+            if Path(spec).is_dir():
+                warn_if_trained_elsewhere(Path(spec), files, recordings)
+        report = evaluate_detectors(detectors, recordings, threshold=_threshold(detectors, threshold),
+                                    cf_ms=cf_ms, grace_ms=grace_ms, onset_tolerance_ms=onset_tolerance_ms)
     Console().print(render_report(report))
     if json_out is not None:
         json_out.parent.mkdir(parents=True, exist_ok=True)
