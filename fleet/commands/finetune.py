@@ -76,8 +76,10 @@ def finetune_cmd(
     actor: str | None = typer.Option(None, "--actor", help="who publishes, for the audit log (default: OS user)"),
     home: Path | None = typer.Option(None, "--home", envvar="FLEET_HOME", help="fleet state directory (registry)"),
 ) -> None:
-    """Fine-tune on the data mixture, check the acceptance gates, export model.onnx only if they pass;
-    with --publish, publish it to the registry through the checked path."""
+    """Fine-tune on the data mixture, check the acceptance gates, export model.onnx only if they pass.
+
+    With --publish an accepted model goes to the registry through the checked path.
+    """
     if publish and baseline_ref is None:
         raise fail("--publish needs --baseline-ref (e.g. mnn-ur5@production)")
     parent = _parent(home, baseline_ref)  # before the job: a wrong reference should not cost a fine-tune

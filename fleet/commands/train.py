@@ -31,8 +31,10 @@ def train_cmd(
     home: Path | None = typer.Option(None, "--home", envvar="FLEET_HOME", help="fleet state directory (registry)"),
     threshold: float = typer.Option(0.99, "--threshold", help="alarm threshold written into the ONNX"),
 ) -> None:
-    """Train a detector on labelled recordings and save it (load it with `fleet evaluate --model`);
-    --export writes its ONNX artifact, --publish NAME puts it in the registry as a baseline."""
+    """Train a detector on labelled recordings and save it (load it with `fleet evaluate --model`).
+
+    --export also writes its ONNX artifact; --publish NAME puts it in the registry as a baseline.
+    """
     from pipelines.data.recording import RecordingError
     from pipelines.features import FeatureError
     from pipelines.models import DetectorError, NeuralDetector, detector_types

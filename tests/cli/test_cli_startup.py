@@ -38,6 +38,10 @@ def test_importing_fleet_cli_loads_no_heavy_library(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("argv", [["--help"], ["registry", "list"], ["registry", "--help"], ["--version"]])
 def test_help_and_registry_verbs_load_no_heavy_library(tmp_path: Path, argv: list[str]) -> None:
+    if argv[:2] == ["registry", "list"]:  # a registry must exist: `list` refuses a missing one
+        from registry.api import Registry
+
+        Registry.open_home(tmp_path).close()
     code = ("from typer.testing import CliRunner\nfrom fleet.cli import app\n"
             f"result = CliRunner().invoke(app, {argv!r}, prog_name='fleet')\n"
             "assert result.exit_code == 0, result.output")
