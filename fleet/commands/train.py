@@ -7,10 +7,7 @@ from pathlib import Path
 import typer
 from rich.console import Console
 
-from pipelines.data.recording import RecordingError
-from pipelines.features import FeatureError
-from pipelines.models import DetectorError, NeuralDetector, detector_types
-from pipelines.train import TrainConfigError, train_detector
+from fleet.errors import fail, user_errors
 
 
 def train_cmd(
@@ -26,26 +23,67 @@ def train_cmd(
     batch_size: int | None = typer.Option(None, "--batch-size", min=2, help="override the preset's batch"),
     lr: float | None = typer.Option(None, "--lr", help="override the preset's learning rate"),
     threads: int = typer.Option(2, "--threads", min=1, help="torch CPU threads"),
+    export: bool = typer.Option(False, "--export", help="also write OUT/model.onnx (signed-artifact format)"),
+    publish: str | None = typer.Option(None, "--publish", metavar="NAME",
+                                       help="export and publish as the next version of baseline NAME"),
+    alias: str | None = typer.Option(None, "--alias", help="alias to set on the published baseline"),
+    actor: str | None = typer.Option(None, "--actor", help="who publishes, for the audit log"),
+    home: Path | None = typer.Option(None, "--home", envvar="FLEET_HOME", help="fleet state directory (registry)"),
+    threshold: float = typer.Option(0.99, "--threshold", help="alarm threshold written into the ONNX"),
 ) -> None:
-    """Train a detector on labelled recordings and save it (load it with `fleet evaluate --model`)."""
-    err = Console(stderr=True)
+    """Train a detector on labelled recordings and save it (load it with `fleet evaluate --model`).
+
+    --export also writes its ONNX artifact; --publish NAME puts it in the registry as a baseline.
+    """
+    from pipelines.data.recording import RecordingError
+    from pipelines.features import FeatureError
+    from pipelines.models import DetectorError, NeuralDetector, detector_types
+    from pipelines.train import TrainConfigError, train_detector
+
     known = detector_types()
     if detector not in known:
-        err.print(f"[bold red]error:[/] unknown detector {detector!r}; known: {', '.join(sorted(known))}")
-        raise typer.Exit(code=2)
+        raise fail(f"--detector: unknown detector {detector!r}; known: {', '.join(sorted(known))}")
     options: dict[str, object] = {}
     if issubclass(known[detector], NeuralDetector):
         options = {"preset": preset, "batch_size": batch_size, "lr": lr, "num_threads": threads}
-    try:
+    with user_errors(RecordingError, FeatureError, TrainConfigError, DetectorError):
         files = [*data, *(more or [])]
         model = train_detector(detector, input_version, files, out, max_epochs=max_epochs, seed=seed,
                                **{k: v for k, v in options.items() if v is not None})
-    except (RecordingError, FeatureError, TrainConfigError, DetectorError) as exc:
-        err.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
-        raise typer.Exit(code=2) from None
     summary = model.config().get("training", {})
     line = f"trained {detector} → {out}"
     if summary:
         line += (f" ({summary['epochs_run']} epochs, {summary['train_windows']} training windows, "
                  f"best {summary['monitor']} {summary['best_score']:.4g})")
     Console().print(line, highlight=False, soft_wrap=True)
+    if export or publish:
+        _export_and_publish(model, files, out, publish, alias=alias, actor=actor, home=home, threshold=threshold)
+
+
+def _export_and_publish(model: object, files: list[Path], out: Path, name: str | None, *, alias: str | None,
+                        actor: str | None, home: Path | None, threshold: float) -> None:
+    """Write OUT/model.onnx (parity-checked) and, with a NAME, publish it through the checked path."""
+    import json
+
+    from fleet.publish import publish_baseline
+    from pipelines.data.recording import read_recording
+    from pipelines.export import OnnxArtifactError, export_detector
+    from pipelines.models import NeuralDetector
+    from registry import Registry, RegistryError, default_actor
+
+    if not isinstance(model, NeuralDetector):
+        raise fail(f"--export: only learned detectors export to ONNX, not {type(model).__name__}")
+    hashes = [d["content_sha256"] for d in json.loads((out / "train_config.json").read_text())["data"]]
+    try:
+        path = export_detector(model, out / "model.onnx", [read_recording(p) for p in files[:2]],
+                               model_version=name or "baseline", threshold=threshold, cf_ms=3.0,
+                               training_data_sha256=hashes)
+        if name is not None:
+            with Registry.open_home(home, create=False) as reg:
+                manifest = publish_baseline(reg, path, out, name=name, actor=actor or default_actor(),
+                                            training_data_sha256=hashes, model_version=name,
+                                            threshold=threshold, alias=alias)
+    except (OnnxArtifactError, RegistryError) as exc:
+        raise fail(str(exc)) from None
+    done = f"exported {path}" + (f"; published {manifest.ref}" if name is not None else "")
+    Console().print(done, markup=False, highlight=False, soft_wrap=True)

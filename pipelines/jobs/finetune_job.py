@@ -14,7 +14,7 @@ import hashlib
 import json
 import shutil
 from pathlib import Path
-from typing import Any, Literal, NamedTuple
+from typing import Any, Final, Literal, NamedTuple
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -26,7 +26,8 @@ from pipelines.evaluate.scoring import evaluate_detectors, score_recordings
 from pipelines.export import OnnxArtifactError, export_detector, load_onnx_detector, score_recording_onnx
 from pipelines.models.base import load_detector
 from pipelines.models.neural import NeuralDetector
-from pipelines.train.finetune import FINETUNE_DEFAULTS, finetune_network
+from pipelines.train.config import FINETUNE_DEFAULTS
+from pipelines.train.finetune import finetune_network
 from pipelines.train.fit import training_software
 from pipelines.train.mixture import (
     MixtureError,
@@ -39,7 +40,7 @@ from pipelines.train.mixture import (
     split_target,
 )
 
-JOB_SCHEMA_VERSION = 1
+JOB_SCHEMA_VERSION: Final = 1
 THRESHOLD_CANDIDATES = (0.99, 0.995, 0.998, 0.999, 0.9995, 0.9998, 0.9999)
 
 
@@ -358,10 +359,10 @@ def _write_outputs(ctx: _Context, result: FinetuneResult) -> None:
         "hashes": {"target": ctx.target.hashes(), "source": ctx.source.hashes()},
         "tries": [t.model_dump() for t in result.tries], "reference": result.reference,
         "threshold": result.threshold, "collision_ratio": result.collision_ratio,
-        "target_files": [{"path": str(p), "sha256": _file_sha256(p)} for p in ctx.spec.target]})
+        "target_files": [{"path": str(p), "sha256": file_sha256(p)} for p in ctx.spec.target]})
 
 
-def _file_sha256(path: Path) -> str:
+def file_sha256(path: Path) -> str:
     """Return the hex sha256 of a file's bytes (the upload's hash, as the unit sent it)."""
     digest = hashlib.sha256()
     with open(path, "rb") as fh:

@@ -98,8 +98,9 @@ class MOBState:
             raise DetectorError("malformed MOB state: every entry needs six finite joint values")
         if np.any(arrays[3] <= 0):
             raise DetectorError("malformed MOB state: thresholds must be positive")
+        friction, sigma_nm, max_error_nm, thresholds_nm = arrays
         k = payload.get("k")
-        return cls(*arrays, k=None if k is None else float(k))
+        return cls(friction, sigma_nm, max_error_nm, thresholds_nm, k=None if k is None else float(k))
 
 
 def _dilate(mask: np.ndarray, samples: int) -> np.ndarray:

@@ -18,17 +18,10 @@ import lightning.pytorch as pl
 from torch import nn
 
 from pipelines.models.neural import NeuralDetector
-from pipelines.train.config import TrainConfig, resolve_config
+from pipelines.train.config import FINETUNE_DEFAULTS, TrainConfig, resolve_config
 from pipelines.train.data import TensorBatches, WindowSet
 from pipelines.train.fit import _load_best, _trainer, training_context, training_software
 from pipelines.train.module import ClassifierModule
-
-#: Fine-tuning defaults (the job's): 20 epochs of batch 2048 on 2 threads, Adam 8e-4 with cosine decay.
-#: The paper fine-tunes at a five times smaller learning rate than it trains (lr 2e-4 at batch 512
-#: here); batch 2048 scales that by 4 (linear scaling, fixed before measuring). On the twin it
-#: detects at least as well in about half the wall time (docs/experiments/finetune-schedule.md).
-FINETUNE_DEFAULTS: dict[str, Any] = {"lr": 8e-4, "max_epochs": 20, "batch_size": 2048, "schedule": "cosine",
-                                     "val_fraction": 0.0, "num_threads": 2}
 
 EpochProbe = Callable[[int, NeuralDetector], dict[str, Any]]
 
@@ -52,7 +45,8 @@ class FinetuneModule(ClassifierModule):
 
 class _ProbeCallback(pl.Callback):
     def __init__(self, probe: EpochProbe, detector: NeuralDetector) -> None:
-        self.probe, self.detector, self.rows = probe, detector, []
+        self.probe, self.detector = probe, detector
+        self.rows: list[dict[str, Any]] = []
 
     def on_train_epoch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
         was = pl_module.training
@@ -83,10 +77,9 @@ def finetune_network(baseline: NeuralDetector, mixture: WindowSet, out_dir: str 
     with training_context(config):
         batches = TensorBatches(mixture, min(config.batch_size, len(mixture)), shuffle=True, seed=seed)
         module = FinetuneModule(detector.network, config, steps_per_epoch=len(batches), frozen=frozen)
-        trainer = _trainer(config, out, "train_loss", len(batches), validate=False)
         callback = _ProbeCallback(probe, detector) if probe else None
-        if callback:
-            trainer.callbacks.append(callback)
+        trainer = _trainer(config, out, "train_loss", len(batches), validate=False,
+                           callbacks=[callback] if callback else [])
         trainer.fit(module, train_dataloaders=batches)
         if not callback:  # with a probe, the curve is per epoch and the last epoch is what was probed
             _load_best(detector, trainer.checkpoint_callback.best_model_path)  # type: ignore[union-attr]
