@@ -15,13 +15,21 @@ run() {
   (cd "${3:-.}" && eval "$2" 2>&1 | grep -v -E '^\s*$|Warning|warn' ) || echo "(exit $?)"
   echo '```'
 }
+DATA=${DATA:-data/transfer}
+BASELINE=${BASELINE:-runs/baseline_2src}
 run "Simulator (budget ≥ 50x real time per core)" "$PY benchmarks/bench_sim.py"
 run "Evaluation metrics on 1 h at 1 kHz" "$PY benchmarks/bench_evaluate.py"
 run "Replay scoring (budget ≥ 2 M windows/s)" "$PY benchmarks/bench_replay.py"
-run "MNN training throughput (budget ≥ 1 M samples/s)" "$PY benchmarks/bench_train.py"
+run "MNN training throughput (goal ≥ 3x a naive six-Sequential MNN in the same process)" "$PY benchmarks/bench_train.py --threads 1 2 --batch 512 2048 4096"
 run "ONNX artifact latency (budget p50 ≤ 10 µs)" "$PY benchmarks/bench_onnx.py --calls 20000"
-if [ -f data/transfer/manifest.json ] && [ -f runs/baseline_2src/detector.json ]; then
-  run "Fine-tune job, 1 h upload to gated ONNX (budget ≤ 120 s)" "$PY benchmarks/bench_finetune.py"
+run "On-unit detector tick (budget p50 ≤ 30 µs, p99 ≤ 100 µs)" "$PY benchmarks/bench_tick.py"
+run "Intake over Zenoh on loopback (budget ≥ 100 MB/s, 20 units at once)" "$PY benchmarks/bench_intake.py"
+run "CLI start-up (goal ≤ 0.5 s for fleet --help and fleet registry list)" "$PY benchmarks/bench_cli_startup.py"
+if [ -f "$DATA/manifest.json" ] && [ -f "$BASELINE/detector.json" ]; then
+  run "Fine-tune job, 1 h upload to gated ONNX, r_col 'auto', default gates (budget ≤ 120 s)" \
+      "$PY benchmarks/bench_finetune.py --data $DATA --baseline $BASELINE --collision-ratio auto"
+  run "Fine-tune job, the same with gates that pass (timing of the accepted path, export included)" \
+      "$PY benchmarks/bench_finetune.py --data $DATA --baseline $BASELINE --collision-ratio auto --gates benchmarks/gates_open.toml"
 else
-  echo; echo "## Fine-tune job"; echo; echo "skipped: needs data/transfer and runs/baseline_2src (see the script's docstring)"
+  echo; echo "## Fine-tune job"; echo; echo "skipped: needs \$DATA and \$BASELINE (see benchmarks/bench_finetune.py)"
 fi
