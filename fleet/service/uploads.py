@@ -1,0 +1,159 @@
+"""Durable state of upload intake: one SQLite row per upload and one part file per chunk held.
+
+Layout under the service root (`FLEET_HOME/service`): `service.sqlite` (table `uploads`) and
+`uploads/{serial}/{session}/parts/{index:06d}.part`, then the assembled file beside `parts/`. A part file
+appears only by rename after its sha256 matched the manifest, and is checked again when a restarted
+service first loads the upload, so what `held` reports is always what is on disk and correct.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import sqlite3
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from fleet.transport.chunks import file_sha256
+from fleet.transport.messages import IntakeVerdict, UploadManifest
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS uploads (
+    serial TEXT NOT NULL, session TEXT NOT NULL, manifest_json TEXT NOT NULL,
+    state TEXT NOT NULL, verdict_json TEXT, created_at REAL NOT NULL, updated_at REAL NOT NULL,
+    PRIMARY KEY (serial, session)
+)"""
+STATES = ("receiving", "assembling", "accepted", "rejected")
+
+
+@dataclass
+class UploadRecord:
+    """One upload as the service knows it: manifest, state, the chunks held on disk and the verdict."""
+
+    manifest: UploadManifest
+    state: str
+    held: set[int] = field(default_factory=set)
+    corrupt: set[int] = field(default_factory=set)
+    verdict: IntakeVerdict | None = None
+
+    @property
+    def complete(self) -> bool:
+        """True when every chunk of the manifest is held."""
+        return len(self.held) == self.manifest.n_chunks
+
+
+class UploadStore:
+    """Uploads and their chunks on disk under `root`, safe to use from several threads of one process."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = Path(root)
+        self.root.mkdir(parents=True, exist_ok=True)
+        self._conn = sqlite3.connect(self.root / "service.sqlite", timeout=30.0, isolation_level=None,
+                                     check_same_thread=False)
+        self._conn.execute("PRAGMA journal_mode = WAL")
+        self._conn.execute(_SCHEMA)
+        self._lock = threading.RLock()
+        self._cache: dict[tuple[str, str], UploadRecord] = {}
+
+    def close(self) -> None:
+        """Close the database connection."""
+        with self._lock:
+            self._conn.close()
+
+    def upload_dir(self, serial: str, session: str) -> Path:
+        """Return the folder of one upload (`uploads/{serial}/{session}`)."""
+        return self.root / "uploads" / serial / session
+
+    def part_path(self, serial: str, session: str, index: int) -> Path:
+        """Return the part file of chunk `index`."""
+        return self.upload_dir(serial, session) / "parts" / f"{index:06d}.part"
+
+    def assembled_path(self, manifest: UploadManifest) -> Path:
+        """Return where the assembled upload lives once accepted."""
+        return self.upload_dir(manifest.serial, manifest.session) / manifest.file_name
+
+    def get(self, serial: str, session: str) -> UploadRecord | None:
+        """Return the upload's record (loading and re-checking its parts after a restart), or None."""
+        with self._lock:
+            key = (serial, session)
+            if key not in self._cache:
+                row = self._conn.execute("SELECT manifest_json, state, verdict_json FROM uploads "
+                                         "WHERE serial = ? AND session = ?", key).fetchone()
+                if row is None:
+                    return None
+                self._cache[key] = self._load(*row)
+            return self._cache[key]
+
+    def _load(self, manifest_json: str, state: str, verdict_json: str | None) -> UploadRecord:
+        manifest = UploadManifest.model_validate_json(manifest_json)
+        verdict = IntakeVerdict.model_validate_json(verdict_json) if verdict_json else None
+        if state == "assembling":  # died while assembling: the parts are still there, go again
+            state = "receiving"
+        held = self._verified_parts(manifest) if state == "receiving" else set(range(manifest.n_chunks))
+        return UploadRecord(manifest=manifest, state=state, held=held, verdict=verdict)
+
+    def _verified_parts(self, manifest: UploadManifest) -> set[int]:
+        held = set()
+        for index, expected in enumerate(manifest.chunk_sha256):
+            part = self.part_path(manifest.serial, manifest.session, index)
+            if part.is_file():
+                if file_sha256(part) == expected:
+                    held.add(index)
+                else:
+                    part.unlink()
+        return held
+
+    def create(self, manifest: UploadManifest) -> UploadRecord:
+        """Record a new upload in state `receiving` (the caller checked it does not exist)."""
+        now = time.time()
+        with self._lock:
+            self._conn.execute("INSERT INTO uploads VALUES (?, ?, ?, 'receiving', NULL, ?, ?)",
+                               (manifest.serial, manifest.session, manifest.model_dump_json(), now, now))
+            record = UploadRecord(manifest=manifest, state="receiving")
+            self._cache[(manifest.serial, manifest.session)] = record
+            (self.upload_dir(manifest.serial, manifest.session) / "parts").mkdir(parents=True, exist_ok=True)
+            return record
+
+    def set_state(self, record: UploadRecord, state: str, verdict: IntakeVerdict | None = None) -> None:
+        """Move an upload to `state` (one of STATES), with its verdict when it has one."""
+        if state not in STATES:
+            raise ValueError(f"unknown upload state {state!r}")
+        m = record.manifest
+        with self._lock:
+            self._conn.execute("UPDATE uploads SET state = ?, verdict_json = ?, updated_at = ? "
+                               "WHERE serial = ? AND session = ?",
+                               (state, verdict.model_dump_json() if verdict else None, time.time(),
+                                m.serial, m.session))
+            record.state, record.verdict = state, verdict
+
+    def write_part(self, record: UploadRecord, index: int, data: bytes) -> bool:
+        """Write chunk `index` if its length and sha256 match the manifest; False (marked corrupt) if not."""
+        m = record.manifest
+        if not 0 <= index < m.n_chunks or len(data) != m.chunk_length(index) or \
+                hashlib.sha256(data).hexdigest() != m.chunk_sha256[index]:
+            with self._lock:
+                record.corrupt.add(index)
+            return False
+        part = self.part_path(m.serial, m.session, index)
+        tmp = part.with_name(f".{part.name}.{threading.get_ident()}.tmp")
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, part)
+        with self._lock:
+            record.held.add(index)
+            record.corrupt.discard(index)
+        return True
+
+    def take_corrupt(self, record: UploadRecord) -> list[int]:
+        """Return the chunks refused as corrupt since the last call and forget them (each re-requested once)."""
+        with self._lock:
+            taken = sorted(record.corrupt - record.held)
+            record.corrupt.clear()
+            return taken
+
+    def list(self) -> list[tuple[str, str, str]]:
+        """Return (serial, session, state) of every upload, oldest first."""
+        with self._lock:
+            return list(self._conn.execute("SELECT serial, session, state FROM uploads ORDER BY created_at"))

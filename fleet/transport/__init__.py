@@ -1,0 +1,1 @@
+"""Zenoh transport of the fleet: key space, versioned messages, sessions and chunked transfer."""
