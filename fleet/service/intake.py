@@ -10,10 +10,8 @@ unit sends it again; everything survives a restart (see `fleet.service.uploads`)
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import os
-import shutil
 import threading
 import time
 from collections.abc import Callable
@@ -81,10 +79,15 @@ class Intake:
 
     def __init__(self, session: zenoh.Session, root: Path, *, validate: Validate | None = None,
                  check_unit: KnownSerial | None = None, on_accepted: OnAccepted | None = None,
-                 commit_workers: int = 2) -> None:
+                 commit_workers: int = 2, write_workers: int = 2) -> None:
         self.session, self.store = session, UploadStore(root)
         self.validate, self.check_unit, self.on_accepted = validate, check_unit, on_accepted
         self._commits = ThreadPoolExecutor(commit_workers, thread_name_prefix="intake-commit")
+        # chunks are checked and written by a small pool (sha256 and pwrite release the GIL, so one chunk's
+        # hash overlaps another's write); the semaphore bounds the chunks held in memory
+        self._writers = ThreadPoolExecutor(write_workers, thread_name_prefix="intake-write")
+        self._in_memory = threading.BoundedSemaphore(2 * write_workers)
+        self._inflight: set[tuple[str, str, int]] = set()
         self._busy: set[tuple[str, str]] = set()
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -108,6 +111,7 @@ class Intake:
             decl.undeclare()  # type: ignore[attr-defined]
         if self._reader is not None:
             self._reader.join(timeout=5.0)
+        self._writers.shutdown(wait=True)
         self._commits.shutdown(wait=True)
         self.store.close()
 
@@ -142,7 +146,7 @@ class Intake:
         if rest == ["manifest"]:
             self._on_manifest(serial, session, sample.payload.to_bytes())
         elif len(rest) == 2 and rest[0] == "chunks":
-            self._on_chunk(serial, session, rest[1], sample.payload.to_bytes())
+            self._on_chunk(serial, session, rest[1], sample)
         elif rest == ["commit"]:
             self._on_commit(serial, session, sample.payload.to_bytes())
 
@@ -165,25 +169,50 @@ class Intake:
                 self._reply(serial, session, record.verdict)
             return
         refused = self.check_unit(manifest) if self.check_unit else None
-        record = self.store.create(manifest)
-        if refused is not None:
-            self._finish(record, self._rejected(manifest, refused))
+        if refused is None:
+            self.store.create(manifest)
+            return
+        verdict = IntakeVerdict(accepted=False, code=refused.code, reason=refused.reason,
+                                upload_sha256=manifest.sha256)
+        self.store.create(manifest, verdict=verdict)  # recorded rejected at once: no status says "send"
+        log.info("intake: %s/%s %s (%s)", serial, session, verdict.code, verdict.reason)
+        self._reply(serial, session, verdict)
 
-    def _on_chunk(self, serial: str, session: str, index_text: str, data: bytes) -> None:
+    def _on_chunk(self, serial: str, session: str, index_text: str, sample: zenoh.Sample) -> None:
         record = self.store.get(serial, session)
         if record is None or record.state != "receiving" or not index_text.isdigit():
-            self.counters["orphans"] += 1
+            self._count("orphans")
             return
         index = int(index_text)
-        if index in record.held:
-            self.counters["duplicates"] += 1
+        with self._lock:
+            duplicate = index in record.held or (serial, session, index) in self._inflight
+            if not duplicate:
+                self._inflight.add((serial, session, index))
+        if duplicate:
+            self._count("duplicates")
             return
-        if self.store.write_part(record, index, data):
-            self.counters["chunks"] += 1
-            self.counters["bytes"] += len(data)
-        else:
-            self.counters["corrupt"] += 1
-            log.warning("intake: corrupt chunk %d of %s/%s refused", index, serial, session)
+        self._in_memory.acquire()  # blocks the zenoh queue, hence the sender, when the writers lag
+        self._writers.submit(self._write_chunk, record, index, sample.payload.to_bytes())
+
+    def _write_chunk(self, record: UploadRecord, index: int, data: bytes) -> None:
+        m = record.manifest
+        try:
+            if self.store.write_part(record, index, data):
+                self._count("chunks")
+                self._count("bytes", len(data))
+            else:
+                self._count("corrupt")
+                log.warning("intake: corrupt chunk %d of %s/%s refused", index, m.serial, m.session)
+        except Exception:
+            log.exception("intake: writing chunk %d of %s/%s failed", index, m.serial, m.session)
+        finally:
+            with self._lock:
+                self._inflight.discard((m.serial, m.session, index))
+            self._in_memory.release()
+
+    def _count(self, name: str, n: int = 1) -> None:
+        with self._lock:
+            self.counters[name] += n
 
     def _on_commit(self, serial: str, session: str, payload: bytes) -> None:
         try:
@@ -234,7 +263,7 @@ class Intake:
     def _judge(self, record: UploadRecord) -> IntakeVerdict:
         m = record.manifest
         path = self.store.assembled_path(m)
-        digest = assemble(self.store, m, path)
+        digest = self.store.finalize(record)
         if digest != m.sha256:
             return self._rejected(m, _Refused("checksum", f"assembled file sha256 {digest} != manifest {m.sha256}"))
         refused = self.validate(path, m) if self.validate else None
@@ -253,7 +282,7 @@ class Intake:
     def _finish(self, record: UploadRecord, verdict: IntakeVerdict) -> None:
         m = record.manifest
         self.store.set_state(record, "accepted" if verdict.accepted else "rejected", verdict)
-        shutil.rmtree(self.store.upload_dir(m.serial, m.session) / "parts", ignore_errors=True)
+        self.store.discard_partial(record)
         log.info("intake: %s/%s %s (%s)", m.serial, m.session, verdict.code, verdict.reason)
         self._reply(m.serial, m.session, verdict)
 
@@ -261,25 +290,9 @@ class Intake:
         put_reliable(self.session, keys.upload_verdict(serial, session), verdict)
 
 
-def assemble(store: UploadStore, manifest: UploadManifest, path: Path) -> str:
-    """Concatenate an upload's parts into `path` atomically (tmp + fsync + rename); return its sha256."""
-    digest = hashlib.sha256()
-    tmp = path.with_name(f".{path.name}.assembling")
-    with open(tmp, "wb") as out:
-        for index in range(manifest.n_chunks):
-            with open(store.part_path(manifest.serial, manifest.session, index), "rb") as part:
-                data = part.read()
-            digest.update(data)
-            out.write(data)
-        out.flush()
-        os.fsync(out.fileno())
-    os.replace(tmp, path)
-    return digest.hexdigest()
-
-
 def refuse(code: str, reason: str) -> Rejection:
     """Return a rejection with `code` and `reason` (for hooks that do not have their own type)."""
     return _Refused(code, reason)
 
 
-__all__ = ["AcceptedUpload", "Intake", "Rejection", "assemble", "refuse"]
+__all__ = ["AcceptedUpload", "Intake", "Rejection", "refuse"]

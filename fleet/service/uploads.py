@@ -1,9 +1,10 @@
 """Durable state of upload intake: one SQLite row per upload and one part file per chunk held.
 
-Layout under the service root (`FLEET_HOME/service`): `service.sqlite` (table `uploads`) and
-`uploads/{serial}/{session}/parts/{index:06d}.part`, then the assembled file beside `parts/`. A part file
-appears only by rename after its sha256 matched the manifest, and is checked again when a restarted
-service first loads the upload, so what `held` reports is always what is on disk and correct.
+Layout under the service root (`FLEET_HOME/service`): `service.sqlite` (table `uploads`) and, per upload,
+`uploads/{serial}/{session}/.{file_name}.partial`, into which each chunk is written at its offset once its
+sha256 matched the manifest (one write per byte: assembly is a fsync and a rename, not a copy). A restarted
+service checks every chunk's region of the partial file against the manifest again when it first loads the
+upload, so what `held` reports is always what is on disk and correct.
 """
 
 from __future__ import annotations
@@ -16,7 +17,6 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from fleet.transport.chunks import file_sha256
 from fleet.transport.messages import IntakeVerdict, UploadManifest
 
 _SCHEMA = """
@@ -37,6 +37,9 @@ class UploadRecord:
     held: set[int] = field(default_factory=set)
     corrupt: set[int] = field(default_factory=set)
     verdict: IntakeVerdict | None = None
+    prefix: hashlib._Hash = field(default_factory=hashlib.sha256, repr=False)
+    prefix_next: int = 0  # the whole-file sha256 covers chunks 0..prefix_next-1 in `prefix`
+    fd: int | None = field(default=None, repr=False)
 
     @property
     def complete(self) -> bool:
@@ -66,9 +69,9 @@ class UploadStore:
         """Return the folder of one upload (`uploads/{serial}/{session}`)."""
         return self.root / "uploads" / serial / session
 
-    def part_path(self, serial: str, session: str, index: int) -> Path:
-        """Return the part file of chunk `index`."""
-        return self.upload_dir(serial, session) / "parts" / f"{index:06d}.part"
+    def partial_path(self, manifest: UploadManifest) -> Path:
+        """Return the file the chunks are written into while the upload is received."""
+        return self.upload_dir(manifest.serial, manifest.session) / f".{manifest.file_name}.partial"
 
     def assembled_path(self, manifest: UploadManifest) -> Path:
         """Return where the assembled upload lives once accepted."""
@@ -95,25 +98,27 @@ class UploadStore:
         return UploadRecord(manifest=manifest, state=state, held=held, verdict=verdict)
 
     def _verified_parts(self, manifest: UploadManifest) -> set[int]:
+        path = self.partial_path(manifest)
+        if not path.is_file():
+            return set()
         held = set()
-        for index, expected in enumerate(manifest.chunk_sha256):
-            part = self.part_path(manifest.serial, manifest.session, index)
-            if part.is_file():
-                if file_sha256(part) == expected:
+        with open(path, "rb") as fh:
+            for index, expected in enumerate(manifest.chunk_sha256):
+                fh.seek(index * manifest.chunk_size)
+                if hashlib.sha256(fh.read(manifest.chunk_length(index))).hexdigest() == expected:
                     held.add(index)
-                else:
-                    part.unlink()
         return held
 
-    def create(self, manifest: UploadManifest) -> UploadRecord:
-        """Record a new upload in state `receiving` (the caller checked it does not exist)."""
-        now = time.time()
+    def create(self, manifest: UploadManifest, verdict: IntakeVerdict | None = None) -> UploadRecord:
+        """Record a new upload: `receiving`, or `rejected` at once with `verdict` (the caller checked it is new)."""
+        now, state = time.time(), "receiving" if verdict is None else "rejected"
         with self._lock:
-            self._conn.execute("INSERT INTO uploads VALUES (?, ?, ?, 'receiving', NULL, ?, ?)",
-                               (manifest.serial, manifest.session, manifest.model_dump_json(), now, now))
-            record = UploadRecord(manifest=manifest, state="receiving")
+            self._conn.execute("INSERT INTO uploads VALUES (?, ?, ?, ?, ?, ?, ?)",
+                               (manifest.serial, manifest.session, manifest.model_dump_json(), state,
+                                verdict.model_dump_json() if verdict else None, now, now))
+            record = UploadRecord(manifest=manifest, state=state, verdict=verdict)
             self._cache[(manifest.serial, manifest.session)] = record
-            (self.upload_dir(manifest.serial, manifest.session) / "parts").mkdir(parents=True, exist_ok=True)
+            self.upload_dir(manifest.serial, manifest.session).mkdir(parents=True, exist_ok=True)
             return record
 
     def set_state(self, record: UploadRecord, state: str, verdict: IntakeVerdict | None = None) -> None:
@@ -129,22 +134,49 @@ class UploadStore:
             record.state, record.verdict = state, verdict
 
     def write_part(self, record: UploadRecord, index: int, data: bytes) -> bool:
-        """Write chunk `index` if its length and sha256 match the manifest; False (marked corrupt) if not."""
+        """Write chunk `index` at its offset if its length and sha256 match; False (marked corrupt) if not."""
         m = record.manifest
         if not 0 <= index < m.n_chunks or len(data) != m.chunk_length(index) or \
                 hashlib.sha256(data).hexdigest() != m.chunk_sha256[index]:
             with self._lock:
                 record.corrupt.add(index)
             return False
-        part = self.part_path(m.serial, m.session, index)
-        tmp = part.with_name(f".{part.name}.{threading.get_ident()}.tmp")
-        with open(tmp, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, part)
         with self._lock:
+            if record.fd is None:
+                record.fd = os.open(self.partial_path(m), os.O_RDWR | os.O_CREAT, 0o644)
+            os.pwrite(record.fd, data, index * m.chunk_size)
             record.held.add(index)
-            record.corrupt.discard(index)
+            if index == record.prefix_next:
+                record.prefix.update(data)
+                record.prefix_next += 1
         return True
+
+    def finalize(self, record: UploadRecord) -> str:
+        """Complete the whole-file sha256, fsync the partial file and rename it to the upload's name.
+
+        Returns the sha256 of what is now at `assembled_path`; the caller compares it with the manifest.
+        """
+        m = record.manifest
+        with self._lock:
+            fd = record.fd if record.fd is not None else os.open(self.partial_path(m), os.O_RDWR)
+            record.fd = None
+        try:
+            for index in range(record.prefix_next, m.n_chunks):
+                record.prefix.update(os.pread(fd, m.chunk_length(index), index * m.chunk_size))
+            record.prefix_next = m.n_chunks
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(self.partial_path(m), self.assembled_path(m))
+        return record.prefix.hexdigest()
+
+    def discard_partial(self, record: UploadRecord) -> None:
+        """Close and delete an upload's partial file (after a verdict)."""
+        with self._lock:
+            if record.fd is not None:
+                os.close(record.fd)
+                record.fd = None
+        self.partial_path(record.manifest).unlink(missing_ok=True)
 
     def take_corrupt(self, record: UploadRecord) -> list[int]:
         """Return the chunks refused as corrupt since the last call and forget them (each re-requested once)."""

@@ -63,7 +63,7 @@ def open_service_session(endpoint: str | None = None, config: str | Path | None 
 
 def open_unit_session(endpoint: str | None = None, config: str | Path | None = None) -> zenoh.Session:
     """Open a unit's or station's session: a peer (or client) connecting to the service's `endpoint`."""
-    return open_session(config, connect=[endpoint or default_endpoint()])
+    return open_session(config, connect=[endpoint or default_endpoint()], listen=[])
 
 
 def exit_on_sigterm() -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import queue
 import time
@@ -33,7 +34,7 @@ def test_upload_arrives_byte_identical_and_accepted(intake: Intake, unit_session
     assert (result.verdict.accepted, result.verdict.code) == (True, "accepted")
     assert result.chunks_sent == 4 and result.chunks_resent == 0
     assert _assembled(tmp_path / "home", "UR5-0001", "s1", "free.parquet").read_bytes() == src.read_bytes()
-    assert not (tmp_path / "home/service/uploads/UR5-0001/s1/parts").exists()
+    assert not (tmp_path / "home/service/uploads/UR5-0001/s1/.free.parquet.partial").exists()
 
 
 def test_service_killed_mid_upload_resumes_byte_identical(tmp_path: Path, endpoint: str) -> None:
@@ -41,14 +42,14 @@ def test_service_killed_mid_upload_resumes_byte_identical(tmp_path: Path, endpoi
     service = ServiceProcess(home, endpoint).start()
     src = random_file(tmp_path / "free.parquet", 24 * CHUNK, seed=2)
     manifest = plan_upload(src, serial="UR5-0002", session="s1", robot_model="ur5", chunk_size=CHUNK)
-    parts = home / "service/uploads/UR5-0002/s1/parts"
+    partial = home / "service/uploads/UR5-0002/s1/.free.parquet.partial"
     held_at_kill: list[int] = []
 
     def on_event(kind: str, info: dict) -> None:
         if kind == "chunk" and info["sent"] == 8 and not held_at_kill:
             time.sleep(0.3)  # let the service write what it has received
             service.kill()
-            held_at_kill.append(len(list(parts.glob("*.part"))))
+            held_at_kill.append(_chunks_on_disk(partial, manifest))
             service.restart_later(1.0)
 
     try:
@@ -146,6 +147,12 @@ def test_check_unit_hook_rejects_before_any_chunk(service_session, unit_session,
 
 
 # --- helpers -------------------------------------------------------------------------------------
+def _chunks_on_disk(partial: Path, m) -> int:
+    data = partial.read_bytes() if partial.exists() else b""
+    return sum(hashlib.sha256(data[i * m.chunk_size:(i + 1) * m.chunk_size]).hexdigest() == h
+               for i, h in enumerate(m.chunk_sha256))
+
+
 def _wait_until(condition, timeout_s: float = 20.0) -> None:
     deadline = time.monotonic() + timeout_s
     while not condition():
