@@ -18,7 +18,7 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
 import zenoh
 
@@ -61,7 +61,8 @@ class AcceptedUpload:
 
 Validate = Callable[[Path, UploadManifest], Rejection | None]
 KnownSerial = Callable[[UploadManifest], Rejection | None]
-OnAccepted = Callable[[AcceptedUpload], str | None]
+OnAccepted = Callable[[AcceptedUpload], dict[str, Any]]
+OnVerdict = Callable[[UploadManifest | None, IntakeVerdict], None]
 
 
 @dataclass(frozen=True)
@@ -74,14 +75,16 @@ class Intake:
     """The service's upload intake on one zenoh session; `validate`, `check_unit`, `on_accepted` are hooks.
 
     `check_unit(manifest)` runs when a manifest arrives (e.g. unknown serial), `validate(path, manifest)`
-    after assembly (content checks), `on_accepted(upload)` queues the job and returns its id.
+    after assembly (content checks), `on_accepted(upload)` queues the job and returns the verdict's extra
+    fields (`job_id`, `health`), `on_verdict(manifest, verdict)` records every verdict the intake sends.
     """
 
     def __init__(self, session: zenoh.Session, root: Path, *, validate: Validate | None = None,
                  check_unit: KnownSerial | None = None, on_accepted: OnAccepted | None = None,
-                 commit_workers: int = 2, write_workers: int = 2) -> None:
+                 on_verdict: OnVerdict | None = None, commit_workers: int = 2, write_workers: int = 2) -> None:
         self.session, self.store = session, UploadStore(root)
         self.validate, self.check_unit, self.on_accepted = validate, check_unit, on_accepted
+        self.on_verdict = on_verdict
         self._commits = ThreadPoolExecutor(commit_workers, thread_name_prefix="intake-commit")
         # chunks are checked and written by a small pool (sha256 and pwrite release the GIL, so one chunk's
         # hash overlaps another's write); the semaphore bounds the chunks held in memory
@@ -156,8 +159,10 @@ class Intake:
             if (manifest.serial, manifest.session) != (serial, session):
                 raise MessageError("bad_message", "manifest serial/session differ from its key")
         except MessageError as err:
-            self._reply(serial, session, IntakeVerdict(accepted=False, code=err.code, reason=err.reason,
-                                                       upload_sha256=""))
+            verdict = IntakeVerdict(accepted=False, code=err.code, reason=err.reason, upload_sha256="")
+            if self.on_verdict is not None:
+                self.on_verdict(None, verdict)
+            self._reply(serial, session, verdict)
             return
         record = self.store.get(serial, session)
         if record is not None:
@@ -175,8 +180,7 @@ class Intake:
         verdict = IntakeVerdict(accepted=False, code=refused.code, reason=refused.reason,
                                 upload_sha256=manifest.sha256)
         self.store.create(manifest, verdict=verdict)  # recorded rejected at once: no status says "send"
-        log.info("intake: %s/%s %s (%s)", serial, session, verdict.code, verdict.reason)
-        self._reply(serial, session, verdict)
+        self._announce(manifest, verdict)
 
     def _on_chunk(self, serial: str, session: str, index_text: str, sample: zenoh.Sample) -> None:
         record = self.store.get(serial, session)
@@ -269,9 +273,9 @@ class Intake:
         refused = self.validate(path, m) if self.validate else None
         if refused is not None:
             return self._rejected(m, refused)
-        job_id = self.on_accepted(AcceptedUpload(m, path)) if self.on_accepted else None
+        extra = self.on_accepted(AcceptedUpload(m, path)) if self.on_accepted else {}
         return IntakeVerdict(accepted=True, code="accepted", reason=f"{m.size} bytes in {m.n_chunks} chunks",
-                             upload_sha256=m.sha256, job_id=job_id)
+                             upload_sha256=m.sha256, **extra)
 
     def _rejected(self, m: UploadManifest, refused: Rejection) -> IntakeVerdict:
         path = self.store.assembled_path(m)
@@ -283,7 +287,15 @@ class Intake:
         m = record.manifest
         self.store.set_state(record, "accepted" if verdict.accepted else "rejected", verdict)
         self.store.discard_partial(record)
+        self._announce(m, verdict)
+
+    def _announce(self, m: UploadManifest, verdict: IntakeVerdict) -> None:
         log.info("intake: %s/%s %s (%s)", m.serial, m.session, verdict.code, verdict.reason)
+        if self.on_verdict is not None:
+            try:
+                self.on_verdict(m, verdict)
+            except Exception:
+                log.exception("intake: recording the verdict of %s/%s failed", m.serial, m.session)
         self._reply(m.serial, m.session, verdict)
 
     def _reply(self, serial: str, session: str, verdict: IntakeVerdict) -> None:

@@ -20,7 +20,7 @@ from pathlib import Path
 from fleet.transport.messages import IntakeVerdict, UploadManifest
 
 _SCHEMA = """
-CREATE TABLE IF NOT EXISTS uploads (
+CREATE TABLE IF NOT EXISTS intake_uploads (
     serial TEXT NOT NULL, session TEXT NOT NULL, manifest_json TEXT NOT NULL,
     state TEXT NOT NULL, verdict_json TEXT, created_at REAL NOT NULL, updated_at REAL NOT NULL,
     PRIMARY KEY (serial, session)
@@ -82,7 +82,7 @@ class UploadStore:
         with self._lock:
             key = (serial, session)
             if key not in self._cache:
-                row = self._conn.execute("SELECT manifest_json, state, verdict_json FROM uploads "
+                row = self._conn.execute("SELECT manifest_json, state, verdict_json FROM intake_uploads "
                                          "WHERE serial = ? AND session = ?", key).fetchone()
                 if row is None:
                     return None
@@ -113,7 +113,7 @@ class UploadStore:
         """Record a new upload: `receiving`, or `rejected` at once with `verdict` (the caller checked it is new)."""
         now, state = time.time(), "receiving" if verdict is None else "rejected"
         with self._lock:
-            self._conn.execute("INSERT INTO uploads VALUES (?, ?, ?, ?, ?, ?, ?)",
+            self._conn.execute("INSERT INTO intake_uploads VALUES (?, ?, ?, ?, ?, ?, ?)",
                                (manifest.serial, manifest.session, manifest.model_dump_json(), state,
                                 verdict.model_dump_json() if verdict else None, now, now))
             record = UploadRecord(manifest=manifest, state=state, verdict=verdict)
@@ -127,7 +127,7 @@ class UploadStore:
             raise ValueError(f"unknown upload state {state!r}")
         m = record.manifest
         with self._lock:
-            self._conn.execute("UPDATE uploads SET state = ?, verdict_json = ?, updated_at = ? "
+            self._conn.execute("UPDATE intake_uploads SET state = ?, verdict_json = ?, updated_at = ? "
                                "WHERE serial = ? AND session = ?",
                                (state, verdict.model_dump_json() if verdict else None, time.time(),
                                 m.serial, m.session))
@@ -188,4 +188,4 @@ class UploadStore:
     def list(self) -> list[tuple[str, str, str]]:
         """Return (serial, session, state) of every upload, oldest first."""
         with self._lock:
-            return list(self._conn.execute("SELECT serial, session, state FROM uploads ORDER BY created_at"))
+            return list(self._conn.execute("SELECT serial, session, state FROM intake_uploads ORDER BY created_at"))

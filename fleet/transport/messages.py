@@ -88,6 +88,7 @@ class IntakeVerdict(Message):
     reason: str
     upload_sha256: str
     job_id: str | None = None
+    health: dict[str, Any] | None = Field(None, description="the unit's health (pipelines.acceptance.health)")
 
 
 class ChunkStatus(Message):
@@ -116,6 +117,8 @@ class JobProgress(Message):
     step: str
     fraction: float = Field(ge=0.0, le=1.0)
     message: str = ""
+    reasons: list[str] = Field(default_factory=list, description="each failed gate's reason, or the error")
+    model: dict[str, Any] | None = Field(None, description="the published model: name, version, sha256, parent")
 
 
 class ModelOffer(Message):
