@@ -34,6 +34,12 @@ class FleetGroup(LazyGroup):
                                "Regenerate reference/003's tables on twin units, next to the paper's numbers."),
         "registry": LazyVerb("registry.cli:registry_app",
                              "Versioned, signed ONNX models: publish, promote, roll back, verify, export."),
+        "service": LazyVerb("fleet.commands.service:service_app",
+                            "The fleet service over Zenoh: upload intake, fine-tune jobs, publication, offers."),
+        "agent": LazyVerb("fleet.commands.agent:agent_app",
+                          "The unit's agent: upload free motion, install signed models, run the detector."),
+        "station": LazyVerb("fleet.commands.station:station_app",
+                            "EOL station: one unit from free motion to verdict (exit 0 / 1 / 2)."),
         "report": LazyVerb("fleet.commands.report:report_app",
                            "Per-unit acceptance reports (HTML + JSON) from the station's verdicts."),
     }

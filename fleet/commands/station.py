@@ -1,0 +1,93 @@
+"""`fleet station run`: one unit at the EOL station, from free motion to verdict (exit 0 / 1 / 2)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+from rich.console import Console
+
+from fleet.errors import fail, finite, non_empty
+
+station_app = typer.Typer(help="EOL station automation: one unit from start to verdict, unattended.",
+                          no_args_is_help=True)
+
+
+def parse_defect(text: str | None) -> tuple[tuple[int, float, float], ...]:
+    """Parse `JOINT:FACTOR` (Coulomb and viscous friction of joint 1..6 times FACTOR) for the twin unit."""
+    if not text:
+        return ()
+    try:
+        joint_text, factor_text = text.split(":")
+        joint, factor = int(joint_text), float(factor_text)
+    except ValueError:
+        raise fail(f"--defect {text!r}: expected JOINT:FACTOR, e.g. 2:3.0") from None
+    if not 1 <= joint <= 6 or not factor > 0:
+        raise fail(f"--defect {text!r}: the joint is 1..6 and the factor positive")
+    return ((joint, factor, factor),)
+
+
+@station_app.callback()
+def station_group() -> None:
+    """Keep `run` a sub-command (typer collapses a group of one command)."""
+
+
+@station_app.command("run")
+def run_cmd(
+    serial: str = typer.Option(..., "--serial", callback=non_empty, help="the unit's serial number"),
+    minutes: float = typer.Option(60.0, "--minutes", callback=finite(0.0, low_open=True),
+                                  help="free-motion program length, minutes"),
+    tool_kg: float = typer.Option(0.0, "--tool-kg", callback=finite(0.0), help="tool at the flange, kg"),
+    seed: int = typer.Option(7, "--seed", help="fleet seed (with the serial it defines the twin unit)"),
+    robot: str = typer.Option("ur5", "--robot", help="robot model preset"),
+    defect: str | None = typer.Option(None, "--defect", help="twin only: JOINT:FACTOR, a defective joint"),
+    replay: Path | None = typer.Option(None, "--replay", help="upload this recording instead of the twin's"),
+    verify_minutes: float = typer.Option(3.0, "--verify-minutes", callback=finite(0.0, low_open=True)),
+    probe_minutes: float = typer.Option(1.0, "--probe-minutes", callback=finite(0.0, low_open=True)),
+    job_timeout: float = typer.Option(1800.0, "--job-timeout", callback=finite(0.0, low_open=True),
+                                      help="seconds to wait for the fine-tune job"),
+    station: str = typer.Option("eol-1", "--station", help="station name in the verdict"),
+    home: Path | None = typer.Option(None, "--home", help="fleet state folder (default: FLEET_HOME)"),
+    endpoint: str | None = typer.Option(None, "--endpoint", help="the fleet service's Zenoh endpoint"),
+) -> None:
+    """Run the station program on a unit, upload, wait for its model, install, verify; write the verdict."""
+    from fleet.agent.app import TwinUnit
+    from fleet.station.run import StationRun, run_station
+    from pipelines.report.verdict import unit_dir
+    from registry.home import resolve_home
+
+    console = Console()
+    unit = TwinUnit(serial=serial, fleet_seed=seed, robot=robot, tool_kg=tool_kg, defects=parse_defect(defect))
+    run = StationRun(unit=unit, home=resolve_home(home), minutes=minutes, verify_minutes=verify_minutes,
+                     probe_minutes=probe_minutes, replay=replay, endpoint=endpoint, station=station,
+                     job_timeout_s=job_timeout)
+    with _progress_bar(console, serial) as on_progress:
+        run.on_progress = on_progress
+        verdict = run_station(run)
+    colour = {"accepted": "green", "rejected": "yellow", "error": "red"}[verdict.outcome]
+    console.print(f"{serial}: [bold {colour}]{verdict.outcome}[/] (exit {verdict.exit_code}) "
+                  f"{'; '.join(verdict.reasons)}", highlight=False)
+    console.print(f"  verdict: {unit_dir(run.home, serial) / 'verdict.json'}", highlight=False)
+    raise typer.Exit(verdict.exit_code)
+
+
+class _progress_bar:  # noqa: N801 - used as a context manager like rich's own
+    def __init__(self, console: Console, serial: str) -> None:
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+        self.progress = Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+                                 TimeElapsedColumn(), console=console, transient=False)
+        self.serial = serial
+        self.task = None
+
+    def __enter__(self):  # type: ignore[no-untyped-def]
+        self.progress.start()
+        self.task = self.progress.add_task(f"{self.serial}: station program", total=1.0)
+        return self.update
+
+    def update(self, event) -> None:  # type: ignore[no-untyped-def]
+        self.progress.update(self.task, completed=event.fraction,
+                             description=f"{self.serial}: job {event.state} {event.step}")
+
+    def __exit__(self, *exc: object) -> None:
+        self.progress.stop()

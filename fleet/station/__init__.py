@@ -1,0 +1,1 @@
+"""EOL inspection station automation: one command per unit, from free motion to verdict."""
