@@ -135,6 +135,7 @@ class FleetService:
                 for outcome in self.pool.poll():
                     self._finished(outcome)
                 if time.monotonic() - last_recover > RECOVER_EVERY_S:
+                    self.pool.renew_leases()
                     self.pool.recover()
                     last_recover = time.monotonic()
         finally:

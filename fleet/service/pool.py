@@ -21,7 +21,7 @@ from multiprocessing import get_context
 from typing import Any
 
 from fleet.service.config import ServiceConfig
-from fleet.service.jobs import Job, JobQueue, worker_id
+from fleet.service.jobs import Job, JobQueue, JobQueueError, worker_id
 from fleet.service.worker import JobOutcome, ProgressCallback, ProgressEvent, run_job
 
 _PR_SET_PDEATHSIG = 1
@@ -122,6 +122,16 @@ class WorkerPool:
                 return
             if self.progress is not None:
                 self.progress(ProgressEvent.model_validate_json(raw))
+
+    def renew_leases(self) -> None:
+        """Extend the lease of every job a live child of this pool runs (a child still starting up, importing
+        torch on a loaded machine, has not begun its own heartbeat yet)."""
+        for job_id, fut in list(self._inflight.items()):
+            if not fut.done():
+                try:
+                    self.queue.heartbeat(job_id, self.worker)
+                except JobQueueError:
+                    pass  # no longer ours: the child's result will say so
 
     @property
     def busy(self) -> int:
