@@ -1,11 +1,13 @@
-"""`make demo`: the whole Cobot Fleet path on one machine with the embedded defaults.
+"""`make demo`: the fleet over Zenoh on one machine with the embedded defaults (loopback peers, SQLite).
 
-Simulates two source units and one target (the digital twin), trains a baseline MNN on the sources,
-publishes it to a local registry, fine-tunes it on the target's free-motion upload with the data
-mixture, checks the (demo) acceptance gates, and publishes the signed unit model as a candidate.
-Everything lands under runs/demo (or DIR): recordings, models, the job folder and the registry.
+Simulates the source units (the digital twin), trains a baseline MNN on them and publishes it to a local
+registry, starts `fleet service run`, then runs three EOL stations at once against it (`fleet station
+run`, one unit with a defective joint 2): each unit's free motion goes up over Zenoh, the service
+fine-tunes, gates, signs and offers the model, the unit installs it and the station verifies it on the
+unit and writes its verdict. Ends with the registry listing and each unit's verdict. Durations are the
+full-scale ones (60 min upload) times `--scale`; the run prints what full scale would take.
 
-    python -m fleet.demo [DIR]
+    python -m fleet.demo [DIR] [--scale 0.2]
 """
 
 from __future__ import annotations
@@ -13,16 +15,15 @@ from __future__ import annotations
 import shutil
 import sys
 import time
-from datetime import UTC, datetime
 from pathlib import Path
 
 import torch
 from rich.console import Console
 
-from fleet.publish import publish_baseline, publish_unit_model
+from fleet.demo_fleet import run_stations, seed_fleet_health, start_service, summarize, write_config
+from fleet.publish import publish_baseline
 from pipelines.data.recording import read_recording
 from pipelines.export import export_detector
-from pipelines.jobs.finetune_job import FinetuneJobSpec, FinetuneResult, run_finetune_job
 from pipelines.sim.fleet import load_fleet_config, read_manifest, run_fleet
 from pipelines.train import train_detector
 from registry.api import Registry
@@ -61,73 +62,34 @@ def baseline(root: Path, data: Path, reg: Registry) -> Path:
     return out
 
 
-def finetune(root: Path, data: Path, base: Path, reg: Registry) -> tuple[FinetuneJobSpec, FinetuneResult]:
-    """Fine-tune for the target unit, gate it, and publish the signed model as unit/SN@candidate."""
-    spec = FinetuneJobSpec(baseline=base, target=_files(data, "target", "upload"),
-                           source_collisions=_files(data, "source", "pool", "collision_session"),
-                           out=root / "job", gates=DEPLOY / "gates_demo.toml", holdout_minutes=4.0, max_epochs=15)
-    result = run_finetune_job(spec)
-    console.print(f"  {result.verdict.summary()}", highlight=False)
-    for check in result.verdict.checks:
-        shown = "–" if check.measured is None else f"{check.measured:.3g}"
-        bound = "" if check.bound is None else f" (95 % bound {check.bound:.3g})"
-        console.print(f"    {check.name:36s} {shown}{bound} {check.comparison} {check.limit:g}  "
-                      f"{'pass' if check.passed else 'FAIL'}", highlight=False)
-    if not result.accepted or result.model_path is None:
-        console.print("  no model published: a model that fails its gates is never released", highlight=False)
-        return spec, result
-    manifest = publish_unit_model(reg, result, spec, baseline_ref="mnn-ur5@production", actor="demo")
-    report = reg.verify()
-    key = manifest.signature.key_id if manifest.signature else "-"
-    console.print(f"  {manifest.ref} signed (key {key}) and set as candidate; "
-                  f"registry verify: {report.checked} models, "
-                  f"{'ok' if report.ok else report.problems}", highlight=False)
-    return spec, result
-
-
-def report(home: Path, spec: FinetuneJobSpec, result: FinetuneResult, started: datetime) -> Path:
-    """Write the unit's verdict as a station would, its acceptance report and the line's index; return the index."""
-    from fleet.commands.report import write_unit_reports
-    from pipelines.report.verdict import ModelRef, UnitVerdict, write_verdict
-
-    header = read_recording(spec.target[0]).header
-    model = None
-    if result.model_path is not None:
-        with Registry.open_home(home) as reg:
-            m = reg.resolve(f"unit/{header.serial}@candidate")
-        model = ModelRef(name=m.name, version=m.version, sha256=m.artifact.sha256,
-                         parent=f"{m.parent.name}:{m.parent.version}" if m.parent else None)
-    verdict = UnitVerdict(serial=header.serial, robot_model=header.robot_model, tool_kg=header.tool_mass_kg,
-                          station="demo", started_at=started, finished_at=datetime.now(UTC),
-                          outcome="accepted" if result.accepted else "rejected", exit_code=0 if result.accepted else 1,
-                          reasons=[] if result.accepted else [result.verdict.summary()], job_dir=spec.out.resolve(),
-                          model=model)
-    write_verdict(home, verdict)
-    html, index = write_unit_reports(home, header.serial)
-    console.print(f"  acceptance report of {header.serial}: {html}", highlight=False)
-    return index
-
-
 def main(argv: list[str]) -> None:
-    """Run the demo into runs/demo or the folder given as the only argument."""
+    """Run the demo into runs/demo (or DIR) at `--scale` of the full-scale durations."""
     torch.set_num_threads(1)
-    root = Path(argv[0]) if argv else Path("runs/demo")
-    for stale in ("job", "baseline", "home"):
+    args = [a for a in argv if not a.startswith("--scale")]
+    scale = float(next((a.split("=", 1)[1] for a in argv if a.startswith("--scale=")), 0.2))
+    root = Path(args[0]) if args else Path("runs/demo")
+    for stale in ("job", "home", "stations"):
         shutil.rmtree(root / stale, ignore_errors=True)
-    started, started_at = time.perf_counter(), datetime.now(UTC)
-    console.rule("1. digital twin: two source units and one target")
+    started = time.perf_counter()
+    console.rule("1. digital twin: the source units")
     data = simulate(root)
-    with Registry.open_home(root / "home") as reg:
+    home = root / "home"
+    with Registry.open_home(home) as reg:
         reg.keygen(actor="demo")
         console.rule("2. baseline MNN on the source units")
         base = baseline(root, data, reg)
-        console.rule("3. fine-tune for the target unit: data mixture, gates, signed ONNX")
-        spec, result = finetune(root, data, base, reg)
-    console.rule("4. acceptance report and the index of the line")
-    index = report(root / "home", spec, result, started_at)
-    elapsed = time.perf_counter() - started
-    console.rule(f"done in {elapsed:.0f} s; inspect with: fleet registry list --home {root / 'home'}")
-    console.print(f"index of the line: {index}", highlight=False)
+    seed_fleet_health(home, _files(data, "source", "train", "free_motion") + _files(data, "target", "upload"))
+    config = write_config(root, home, base, _files(data, "source", "pool", "collision_session"),
+                          DEPLOY / "gates_demo.toml", scale)
+    console.rule(f"3. fleet service and three EOL stations at once (scale {scale:g} of a 60-minute upload)")
+    service, endpoint = start_service(root, config)
+    try:
+        results = run_stations(root, home, endpoint, scale, console)
+    finally:
+        service.terminate()
+        service.wait(30)
+    console.rule("4. registry and verdicts")
+    summarize(home, results, scale, time.perf_counter() - started, console)
 
 
 if __name__ == "__main__":
