@@ -83,10 +83,14 @@ def run_station(run: StationRun) -> Any:
     except Exception as exc:  # anything unplanned is an error verdict, never a silent exit
         outcome, reasons = "error", [f"{type(exc).__name__}: {exc}"]
     run.timings["total"] = round(time.monotonic() - t0, 3)
-    verdict = UnitVerdict(serial=run.unit.serial, robot_model=run.unit.robot, tool_kg=run.unit.tool_kg,
-                          station=run.station, started_at=started_at, finished_at=datetime.now(UTC),
-                          outcome=outcome, exit_code=EXIT[outcome], reasons=reasons, timings_s=run.timings,
-                          **facts)
+    common = {"serial": run.unit.serial, "robot_model": run.unit.robot, "tool_kg": run.unit.tool_kg,
+              "station": run.station, "started_at": started_at, "timings_s": run.timings}
+    try:
+        verdict = UnitVerdict(**common, finished_at=datetime.now(UTC), outcome=outcome, exit_code=EXIT[outcome],
+                              reasons=reasons, **facts)
+    except ValueError as exc:  # evidence that does not fit the verdict is an error, still written down
+        verdict = UnitVerdict(**common, finished_at=datetime.now(UTC), outcome="error", exit_code=EXIT["error"],
+                              reasons=[*reasons, f"verdict evidence refused: {exc}"])
     write_verdict(run.home, verdict)
     return verdict
 

@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-from e2e_helpers import free_endpoint
+from e2e_helpers import FLEET_SEED, LENIENT_GATES, TinyFleet, free_endpoint, make_home
 
 from fleet.service.intake import Intake
 from fleet.transport.session import open_service_session, open_unit_session
@@ -34,34 +33,6 @@ def intake(service_session: object, tmp_path: Path) -> Iterator[Intake]:
 def unit_session(endpoint: str, service_session: object) -> Iterator[object]:
     with open_unit_session(endpoint) as session:
         yield session
-
-
-# --- a tiny twin fleet and a FLEET_HOME with its baseline, for the service's whole path -------------
-LENIENT_GATES = """schema_version = 1
-name = "e2e-lenient"
-robot_model = "ur5"
-[detection]
-df_rate_upper95_max = 1.0
-dd_mean_ms_max = 10000
-dd_p95_ms_max = 10000
-[false_positives]
-fpn_per_hour_upper95_max_cf = 100000
-[evidence]
-min_collisions = 1
-min_free_motion_minutes = 0.4
-"""
-FLEET_SEED = 6
-
-
-@dataclass
-class TinyFleet:
-    """A baseline detector folder and its ONNX, source collisions it never saw, lenient gates."""
-
-    root: Path
-    baseline_dir: Path
-    baseline_onnx: Path
-    source_collisions: list[Path]
-    gates: Path
 
 
 @pytest.fixture(scope="session")
@@ -97,28 +68,3 @@ def fleet_home(tiny_fleet: TinyFleet, tmp_path: Path) -> Path:
     return make_home(tiny_fleet, tmp_path / "home")
 
 
-def make_home(tiny: TinyFleet, home: Path) -> Path:
-    from fleet.publish import publish_baseline
-    from registry.api import Registry
-
-    with Registry.open_home(home) as reg:
-        reg.keygen(actor="test")
-        publish_baseline(reg, tiny.baseline_onnx, tiny.baseline_dir, name="mnn-ur5", actor="test",
-                         training_data_sha256=[], model_version="baseline", threshold=0.99, alias="production",
-                         reason="e2e baseline")
-    return home
-
-
-def write_service_config(tiny: TinyFleet, home: Path, **overrides: object) -> Path:
-    """A service config for the tiny fleet: one worker, 1-epoch jobs, a 30 s lease."""
-    import tomli_w
-
-    config = {"schema_version": 1, "name": "e2e", "home": str(home), "robot_model": "ur5",
-              "baseline_ref": "mnn-ur5@production", "baseline_dir": str(tiny.baseline_dir),
-              "source_collisions": [str(p) for p in tiny.source_collisions], "gates": str(tiny.gates),
-              "workers": 1, "lease_s": 30.0, "max_attempts": 3,
-              "job": {"holdout_minutes": 0.5, "select_minutes": 0.3, "min_train_minutes": 0.5, "max_epochs": 1,
-                      "batch_size": 512, "threads": 1}, **overrides}
-    path = home / "service.toml"
-    path.write_text(tomli_w.dumps(config))
-    return path

@@ -8,6 +8,7 @@ import subprocess
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -69,3 +70,58 @@ class ServiceProcess:
         thread = threading.Thread(target=lambda: (time.sleep(delay_s), self.start()), daemon=True)
         thread.start()
         return thread
+
+
+# --- the tiny twin fleet's types and a FLEET_HOME with its baseline --------------------------------
+LENIENT_GATES = """schema_version = 1
+name = "e2e-lenient"
+robot_model = "ur5"
+[detection]
+df_rate_upper95_max = 1.0
+dd_mean_ms_max = 10000
+dd_p95_ms_max = 10000
+[false_positives]
+fpn_per_hour_upper95_max_cf = 100000
+[evidence]
+min_collisions = 1
+min_free_motion_minutes = 0.4
+"""
+FLEET_SEED = 6
+
+
+@dataclass
+class TinyFleet:
+    """A baseline detector folder and its ONNX, source collisions it never saw, lenient gates."""
+
+    root: Path
+    baseline_dir: Path
+    baseline_onnx: Path
+    source_collisions: list[Path]
+    gates: Path
+
+
+def make_home(tiny: TinyFleet, home: Path) -> Path:
+    from fleet.publish import publish_baseline
+    from registry.api import Registry
+
+    with Registry.open_home(home) as reg:
+        reg.keygen(actor="test")
+        publish_baseline(reg, tiny.baseline_onnx, tiny.baseline_dir, name="mnn-ur5", actor="test",
+                         training_data_sha256=[], model_version="baseline", threshold=0.99, alias="production",
+                         reason="e2e baseline")
+    return home
+
+
+def write_service_config(tiny: TinyFleet, home: Path, **overrides: object) -> Path:
+    """A service config for the tiny fleet: one worker, 1-epoch jobs, a 30 s lease."""
+    import tomli_w
+
+    config = {"schema_version": 1, "name": "e2e", "home": str(home), "robot_model": "ur5",
+              "baseline_ref": "mnn-ur5@production", "baseline_dir": str(tiny.baseline_dir),
+              "source_collisions": [str(p) for p in tiny.source_collisions], "gates": str(tiny.gates),
+              "workers": 1, "lease_s": 30.0, "max_attempts": 3,
+              "job": {"holdout_minutes": 0.5, "select_minutes": 0.3, "min_train_minutes": 0.5, "max_epochs": 1,
+                      "batch_size": 512, "threads": 1}, **overrides}
+    path = home / "service.toml"
+    path.write_text(tomli_w.dumps(config))
+    return path

@@ -8,8 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import FLEET_SEED, make_home, write_service_config
-from e2e_helpers import ServiceProcess, free_endpoint
+from e2e_helpers import FLEET_SEED, ServiceProcess, free_endpoint, make_home, write_service_config
 
 from fleet.agent.uploader import Uploader, upload_file
 from fleet.service.jobs import JobQueue

@@ -6,8 +6,7 @@ import json
 import time
 
 import pytest
-from conftest import FLEET_SEED, write_service_config
-from e2e_helpers import ServiceProcess
+from e2e_helpers import FLEET_SEED, ServiceProcess, write_service_config
 
 from fleet.agent.app import TwinUnit, UnitAgent
 from fleet.agent.uploader import upload_file
