@@ -35,13 +35,13 @@ class FleetGroup(LazyGroup):
         "registry": LazyVerb("registry.cli:registry_app",
                              "Versioned, signed ONNX models: publish, promote, roll back, verify, export."),
         "service": LazyVerb("fleet.commands.service:service_app",
-                            "The fleet service over Zenoh: upload intake, fine-tune jobs, publication, offers."),
+                            "The fleet service: upload intake, fine-tune jobs, publication, model offers."),
         "agent": LazyVerb("fleet.commands.agent:agent_app",
                           "The unit's agent: upload free motion, install signed models, run the detector."),
         "station": LazyVerb("fleet.commands.station:station_app",
-                            "EOL station: one unit from free motion to verdict (exit 0 / 1 / 2)."),
+                            "EOL station automation: one unit from start to verdict, unattended."),
         "report": LazyVerb("fleet.commands.report:report_app",
-                           "Per-unit acceptance reports (HTML + JSON) from the station's verdicts."),
+                           "Per-unit acceptance reports (HTML + JSON) and the index of the line."),
     }
 
 
