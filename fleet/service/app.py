@@ -31,6 +31,7 @@ from registry.home import resolve_home
 log = logging.getLogger(__name__)
 RECOVER_EVERY_S = 5.0
 TERMINAL = ("published", "rejected", "failed")
+INSPECTABLE = ("collision_spike", "labels_in_free_motion")  # rejected uploads whose friction still tells
 
 
 def service_root(home: Path) -> Path:
@@ -69,25 +70,32 @@ class UploadChecks:
         if not problems:
             return None
         more = f" (and {', '.join(p.code for p in problems[1:])})" if len(problems) > 1 else ""
-        return refuse(problems[0].code, problems[0].reason + more)
+        # motion the unit really made (spikes, labels) is still an inspection of its joints
+        health = self.health(path, manifest.sha256) if problems[0].code in INSPECTABLE else None
+        return refuse(problems[0].code, problems[0].reason + more, health)
 
-    def accept(self, upload: AcceptedUpload) -> dict[str, Any]:
-        """Assess the unit's health against the fleet, queue its fine-tune job; return the verdict's extras."""
+    def health(self, path: Path, upload_sha256: str) -> dict[str, Any]:
+        """Identify the unit's friction from its upload and compare it with the fleet's (recorded)."""
         from fleet.service.health_store import HealthStore, assess_and_record
-        from fleet.service.jobs import JobQueue
         from pipelines.data.recording import read_recording
 
         store = HealthStore(self.config.db_path())
         try:
-            health = assess_and_record(store, read_recording(upload.path), upload_sha256=upload.sha256)
+            return assess_and_record(store, read_recording(path), upload_sha256=upload_sha256).model_dump(mode="json")
         finally:
             store.close()
+
+    def accept(self, upload: AcceptedUpload) -> dict[str, Any]:
+        """Assess the unit's health against the fleet, queue its fine-tune job; return the verdict's extras."""
+        from fleet.service.jobs import JobQueue
+
+        health = self.health(upload.path, upload.sha256)
         jobs = JobQueue(self.config.db_path(), lease_s=self.config.lease_s)
         try:
             job_id = jobs.submit(upload.manifest.serial, upload.path, upload.sha256)
         finally:
             jobs.close()
-        return {"job_id": job_id, "health": health.model_dump(mode="json")}
+        return {"job_id": job_id, "health": health}
 
     def record(self, manifest: UploadManifest | None, verdict: IntakeVerdict) -> None:
         """Record what the intake decided about an upload in the service database."""

@@ -40,7 +40,10 @@ IDLE_POLL_S = 0.002
 
 
 class Rejection(Protocol):
-    """What a validation hook returns for a bad upload (e.g. pipelines.data.validation.UploadRejection)."""
+    """What a validation hook returns for a bad upload (e.g. pipelines.data.validation.UploadRejection).
+
+    An optional `health` attribute (a dict) travels in the verdict: the unit's inspection still counts.
+    """
 
     code: str
     reason: str
@@ -69,6 +72,7 @@ OnVerdict = Callable[[UploadManifest | None, IntakeVerdict], None]
 class _Refused:
     code: str
     reason: str
+    health: dict[str, Any] | None = None
 
 
 class Intake:
@@ -281,7 +285,8 @@ class Intake:
         path = self.store.assembled_path(m)
         if path.exists():  # nothing stored as valid: the file keeps a name no reader takes for an upload
             os.replace(path, path.with_name(path.name + ".rejected"))
-        return IntakeVerdict(accepted=False, code=refused.code, reason=refused.reason, upload_sha256=m.sha256)
+        return IntakeVerdict(accepted=False, code=refused.code, reason=refused.reason, upload_sha256=m.sha256,
+                             health=getattr(refused, "health", None))
 
     def _finish(self, record: UploadRecord, verdict: IntakeVerdict) -> None:
         m = record.manifest
@@ -302,9 +307,9 @@ class Intake:
         put_reliable(self.session, keys.upload_verdict(serial, session), verdict)
 
 
-def refuse(code: str, reason: str) -> Rejection:
-    """Return a rejection with `code` and `reason` (for hooks that do not have their own type)."""
-    return _Refused(code, reason)
+def refuse(code: str, reason: str, health: dict[str, Any] | None = None) -> Rejection:
+    """Return a rejection with `code` and `reason` (and the unit's health, when it was assessed)."""
+    return _Refused(code, reason, health)
 
 
 __all__ = ["AcceptedUpload", "Intake", "Rejection", "refuse"]

@@ -111,6 +111,8 @@ def test_each_bad_upload_class_gets_its_specific_rejection(code, clean, service,
     print(f"\n{code}: {verdict.code}: {verdict.reason}")
     assert (verdict.accepted, verdict.code) == (False, code)
     assert verdict.reason and verdict.job_id is None
+    if code in ("collision_spike", "labels_in_free_motion"):  # the motion was real: its joints were inspected
+        assert verdict.health is not None and verdict.health["serial"] == SERIAL
     folder = service.home / "service" / "uploads" / serial / code
     assert not (folder / "free.parquet").exists()  # nothing stored under a valid upload's name
     queue = JobQueue(service.home / "service" / "service.sqlite")
