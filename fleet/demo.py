@@ -37,6 +37,13 @@ def _files(data: Path, role: str, split: str, scenario: str | None = None) -> li
             if r["role"] == role and r["split"] == split and (scenario is None or r["scenario"] == scenario)]
 
 
+def _bare_arm_free_motion(data: Path) -> list[Path]:
+    """The fleet's free motion without a tool: the reference the new units' friction is held against
+    (friction depends on the load, so units are compared at the tool they are inspected with)."""
+    return [data / r["path"] for r in read_manifest(data)["recordings"]
+            if r["scenario"] == "free_motion" and r["tool_kg"] == 0.0]
+
+
 def simulate(root: Path) -> Path:
     """Simulate the demo fleet (skipped when its manifest is already there)."""
     data = root / "fleet"
@@ -78,7 +85,7 @@ def main(argv: list[str]) -> None:
         reg.keygen(actor="demo")
         console.rule("2. baseline MNN on the source units")
         base = baseline(root, data, reg)
-    seed_fleet_health(home, _files(data, "source", "train", "free_motion") + _files(data, "target", "upload"))
+    seed_fleet_health(home, _bare_arm_free_motion(data))
     config = write_config(root, home, base, _files(data, "source", "pool", "collision_session"),
                           DEPLOY / "gates_demo.toml", scale)
     console.rule(f"3. fleet service and three EOL stations at once (scale {scale:g} of a 60-minute upload)")

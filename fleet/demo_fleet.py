@@ -20,7 +20,7 @@ from rich.console import Console
 REPO = Path(__file__).resolve().parents[1]
 FULL_UPLOAD_MIN = 60.0
 #: The demo's units: serial, tool (kg), defect (joint:factor) or None.
-UNITS = (("UR5-DEMO-0101", 0.0, None), ("UR5-DEMO-0102", 2.0, None), ("UR5-DEMO-0103", 0.0, "2:2.0"))
+UNITS = (("UR5-DEMO-0101", 0.0, None), ("UR5-DEMO-0102", 2.0, None), ("UR5-DEMO-0103", 0.0, "2:3.0"))
 FLEET_SEED = 7
 
 
@@ -101,11 +101,14 @@ def run_stations(root: Path, home: Path, endpoint: str, scale: float, console: C
                         subprocess.Popen(_fleet(*args), stdout=open(log, "w"), stderr=subprocess.STDOUT, env=env)))
         console.print(f"  station eol-{i + 1}: {serial} ({tool:g} kg tool"
                       f"{', defective joint ' + defect if defect else ''}) started", highlight=False)
-    results = []
-    for serial, started, log, proc in running:
-        code = proc.wait()
-        results.append({"serial": serial, "exit": code, "wall_s": time.monotonic() - started, "log": log})
-    return results
+    ended: dict[str, dict[str, Any]] = {}
+    while len(ended) < len(running):  # each station's wall time ends when its own process does
+        for serial, started, log, proc in running:
+            if serial not in ended and proc.poll() is not None:
+                ended[serial] = {"serial": serial, "exit": proc.returncode, "wall_s": time.monotonic() - started,
+                                 "log": log}
+        time.sleep(0.2)
+    return [ended[serial] for serial, *_ in running]
 
 
 def summarize(home: Path, results: list[dict[str, Any]], scale: float, elapsed_s: float, console: Console) -> None:
