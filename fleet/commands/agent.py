@@ -55,8 +55,14 @@ def run_cmd(
                           f"{result.chunks_resent} chunks resent", highlight=False)
             if not result.verdict.accepted:
                 raise typer.Exit(1)
-            final = follow_job(session, result.verdict.job_id or "", timeout_s=job_timeout,
-                               on_progress=lambda e: console.print(f"  job {e.state} {e.step} {e.fraction:.0%}"))
+            shown: set[tuple[str, str]] = set()
+
+            def show(event) -> None:  # type: ignore[no-untyped-def]
+                if (event.state, event.step) not in shown:  # the service is also asked every 2 s
+                    shown.add((event.state, event.step))
+                    console.print(f"  job {event.state} {event.step} {event.fraction:.0%}", highlight=False)
+
+            final = follow_job(session, result.verdict.job_id or "", timeout_s=job_timeout, on_progress=show)
             if final.state != "published" or final.model is None:
                 console.print(f"job {final.state}: {'; '.join(final.reasons) or final.message}", highlight=False)
                 raise typer.Exit(1)

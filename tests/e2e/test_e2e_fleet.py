@@ -119,3 +119,29 @@ def _until(condition, timeout_s: float = 30) -> None:
     while not condition():
         assert time.monotonic() < deadline, "condition not met in time"
         time.sleep(0.2)
+
+
+def test_fleet_agent_run_replays_a_recording_uploads_installs_and_detects(tiny_fleet, fleet_home, endpoint,
+                                                                           tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    from e2e_helpers import REPO
+
+    recording = TwinUnit("UR5-E2E-4", fleet_seed=FLEET_SEED).record("free_motion", 1.5, tmp_path / "log.parquet")
+    service = ServiceProcess(fleet_home, endpoint, "--config", str(write_service_config(tiny_fleet, fleet_home)))
+    service.start()
+    try:
+        done = subprocess.run([sys.executable, "-m", "fleet.cli", "agent", "run", "--serial", "UR5-E2E-4",
+                               "--state", str(tmp_path / "agent"), "--replay", str(recording),
+                               "--home", str(fleet_home), "--endpoint", endpoint, "--job-timeout", "300"],
+                              cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO), "COLUMNS": "200"},
+                              capture_output=True, text=True, timeout=360)
+    finally:
+        service.stop()
+    print(done.stdout[-1500:])
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "upload: accepted" in done.stdout and "install: installed (version 1)" in done.stdout
+    assert "runtime detector over log.parquet:" in done.stdout
+    assert json.loads((tmp_path / "agent" / "current.json").read_text())["current"] == 1
