@@ -53,6 +53,7 @@ class OfferListener:
                  on_ack: Callable[[ModelAck], None] | None = None) -> None:
         self.session, self.serial, self.install, self.on_ack = session, serial, install, on_ack
         self._lock = threading.Lock()
+        self._closed = False
         self.acks: list[ModelAck] = []
         self._sub = session.declare_subscriber(keys.model_offer(serial), self._on_sample)
 
@@ -64,8 +65,10 @@ class OfferListener:
         return None
 
     def close(self) -> None:
-        """Stop listening for offers."""
+        """Stop listening for offers, after the offer being installed (if any) is acknowledged."""
         self._sub.undeclare()
+        with self._lock:  # an offer already handed to the callback finishes first; later ones are dropped
+            self._closed = True
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         try:
@@ -83,9 +86,11 @@ class OfferListener:
         if offer.serial != self.serial:
             return None
         with self._lock:
+            if self._closed:
+                return None
             ack = self._install(offer)
             self.acks.append(ack)
-        put_reliable(self.session, keys.model_ack(self.serial), ack)
+            put_reliable(self.session, keys.model_ack(self.serial), ack)
         if self.on_ack is not None:
             self.on_ack(ack)
         return ack

@@ -84,7 +84,7 @@ def test_tampered_or_unsigned_offers_are_refused_and_the_previous_model_stays(ti
     desk = OfferDesk(service_session)
     with open_unit_session(endpoint) as session:
         agent = UnitAgent(session, serial, fleet_home / "agent", fleet_home / "registry" / "keys" / "trusted")
-        _until(lambda: desk.offer(serial, artifact, good.model_dump_json()) and agent.listener.acks)
+        _offer_until_acked(desk, agent, serial, artifact, good.model_dump_json())
         assert agent.listener.acks[-1].installed and agent.installer.current().version == 1
         n_good = len(agent.listener.acks)
         data = json.loads(good.model_dump_json())
@@ -112,6 +112,18 @@ def _wait_for_state(session, job_id: str, state: str, timeout_s: float = 120) ->
     while (job := query_job(session, job_id)) is None or job.state != state:
         assert time.monotonic() < deadline, f"job {job_id} never reached {state}"
         time.sleep(0.1)
+
+
+def _offer_until_acked(desk, agent, serial: str, artifact: bytes, manifest_json: str) -> None:
+    # the unit's link may still be forming: offer again only when no ack came back within 5 s
+    for _ in range(6):
+        desk.offer(serial, artifact, manifest_json)
+        deadline = time.monotonic() + 5
+        while not agent.listener.acks and time.monotonic() < deadline:
+            time.sleep(0.1)
+        if agent.listener.acks:
+            return
+    raise AssertionError("the unit never acknowledged the first offer")
 
 
 def _until(condition, timeout_s: float = 30) -> None:
