@@ -35,13 +35,20 @@ def wall_s(tree: Path, argv: list[str], home: Path) -> float:
     return elapsed
 
 
-def measure(trees: dict[str, Path], runs: int, home: Path) -> dict[tuple[str, str], list[float]]:
-    """Time every command in every tree `runs` times, alternating trees within each round."""
+def measure(trees: dict[str, Path], runs: int, homes: Path) -> dict[tuple[str, str], list[float]]:
+    """Time every command in every tree `runs` times, alternating trees within each round.
+
+    Each tree gets its own FLEET_HOME (registry schemas differ between revisions), with a registry
+    created by that tree's `fleet registry keygen` before timing.
+    """
+    home = {label: homes / f"home-{i}" for i, label in enumerate(trees)}
+    for label, tree in trees.items():
+        wall_s(tree, ["registry", "keygen"], home[label])
     times: dict[tuple[str, str], list[float]] = {(t, c): [] for t in trees for c in COMMANDS}
     for _ in range(runs):
         for command, argv in COMMANDS.items():
             for label, tree in trees.items():
-                times[(label, command)].append(wall_s(tree, argv, home))
+                times[(label, command)].append(wall_s(tree, argv, home[label]))
     return times
 
 
@@ -62,11 +69,11 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=3, help="runs per command and tree (the median is shown)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="bench-cli-") as tmp:
-        base_tree, home = Path(tmp) / "base", Path(tmp) / "home"
+        base_tree = Path(tmp) / "base"
         subprocess.run(["git", "worktree", "add", "--detach", "--quiet", str(base_tree), args.base], cwd=ROOT,
                        check=True)
         try:
-            times = measure({args.base: base_tree, "working tree": ROOT}, args.runs, home)
+            times = measure({args.base: base_tree, "working tree": ROOT}, args.runs, Path(tmp))
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(base_tree)], cwd=ROOT, check=False)
     report(times, args.base, args.runs)
