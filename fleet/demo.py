@@ -1,17 +1,19 @@
 """`make demo`: the fleet over Zenoh on one machine with the embedded defaults (loopback peers, SQLite).
 
-Simulates the source units (the digital twin), trains a baseline MNN on them and publishes it to a local
-registry, starts `fleet service run`, then runs three EOL stations at once against it (`fleet station
-run`, one unit with a defective joint 2): each unit's free motion goes up over Zenoh, the service
-fine-tunes, gates, signs and offers the model, the unit installs it and the station verifies it on the
-unit and writes its verdict. Ends with the registry listing and each unit's verdict. Durations are the
-full-scale ones (60 min upload) times `--scale`; the run prints what full scale would take.
+Simulates the source units' collision sessions that their baseline never saw (the digital twin),
+publishes the baseline they trained once (deploy/baselines/mnn-ur5-twin) to a local registry, starts
+`fleet service run`, then runs three EOL stations at once against it (`fleet station run`, one unit
+with a defective joint 2): each unit's free motion goes up over Zenoh, the service fine-tunes, gates,
+signs and offers the model, the unit installs it and the station verifies it on the unit and writes
+its verdict. Ends with the registry listing and each unit's verdict. Durations are the full-scale
+ones (60 min upload) times `--scale`; the run prints what full scale would take.
 
     python -m fleet.demo [DIR] [--scale 0.2]
 """
 
 from __future__ import annotations
 
+import json
 import shutil
 import sys
 import time
@@ -24,12 +26,15 @@ from fleet.demo_fleet import run_stations, seed_fleet_health, start_service, sum
 from fleet.publish import publish_baseline
 from pipelines.data.recording import read_recording
 from pipelines.export import export_detector
+from pipelines.models import NeuralDetector, load_detector
 from pipelines.sim.fleet import load_fleet_config, read_manifest, run_fleet
-from pipelines.train import train_detector
 from registry.api import Registry
 
 DEPLOY = Path(__file__).resolve().parent.parent / "deploy"
 FLEETS = Path(__file__).resolve().parent.parent / "pipelines" / "sim" / "fleets"
+REPO = Path(__file__).resolve().parent.parent
+#: The source units' baseline, trained once (its README gives the command).
+BASELINE = REPO / "deploy" / "baselines" / "mnn-ur5-twin"
 console = Console()
 
 
@@ -46,27 +51,33 @@ def _bare_arm_free_motion(data: Path) -> list[Path]:
 
 
 def simulate(root: Path) -> Path:
-    """Simulate the demo fleet (skipped when its manifest is already there)."""
+    """Simulate the demo fleet (skipped when a manifest of the same fleet config is already there)."""
     data = root / "fleet"
-    if not (data / "manifest.json").exists():
-        run_fleet(load_fleet_config(FLEETS / "demo.toml"), data, workers=2,
+    config = load_fleet_config(FLEETS / "demo.toml")
+    if not (data / "manifest.json").exists() or read_manifest(data)["fleet"] != config.model_dump(mode="json"):
+        shutil.rmtree(data, ignore_errors=True)
+        run_fleet(config, data, workers=2,
                   on_done=lambda e: console.print(f"  simulated {e['path']}: {e['duration_s']:.0f} s, "
                                                   f"{e['collision_events']} collisions", highlight=False))
     return data
 
 
 def baseline(root: Path, data: Path, reg: Registry) -> Path:
-    """Train the baseline MNN on both source units and publish it as mnn-ur5@production."""
+    """Publish the source units' committed baseline MNN (deploy/baselines) as mnn-ur5@production."""
     out = root / "baseline"
-    files = _files(data, "source", "train")
-    detector = train_detector("mnn", "ver4", files, out_dir=out, seed=0, num_threads=1)
-    recs = [read_recording(p) for p in files[:2]]
+    shutil.rmtree(out, ignore_errors=True)
+    shutil.copytree(BASELINE, out, ignore=shutil.ignore_patterns("README.md"))
+    detector = load_detector(out)
+    assert isinstance(detector, NeuralDetector)
+    hashes = [d["content_sha256"] for d in json.loads((out / "train_config.json").read_text())["data"]]
+    recs = [read_recording(p) for p in _files(data, "source", "pool", "collision_session")[:2]]
     onnx = export_detector(detector, out / "model.onnx", recs, model_version="baseline", threshold=0.99, cf_ms=3,
-                           training_data_sha256=[])
-    manifest = publish_baseline(reg, onnx, out, name="mnn-ur5", actor="demo", training_data_sha256=[],
+                           training_data_sha256=hashes)
+    manifest = publish_baseline(reg, onnx, out, name="mnn-ur5", actor="demo", training_data_sha256=hashes,
                                 model_version="baseline", threshold=0.99, alias="production",
                                 reason="demo baseline")
-    console.print(f"  baseline mnn-ur5:{manifest.version} published and promoted to production", highlight=False)
+    console.print(f"  baseline mnn-ur5:{manifest.version} ({BASELINE.relative_to(REPO)}, trained on "
+                  f"{len(hashes)} source recordings) published and promoted to production", highlight=False)
     return out
 
 
@@ -84,7 +95,7 @@ def main(argv: list[str]) -> None:
     home = root / "home"
     with Registry.open_home(home) as reg:
         reg.keygen(actor="demo")
-        console.rule("2. baseline MNN on the source units")
+        console.rule("2. the source units' baseline MNN")
         base = baseline(root, data, reg)
     seed_fleet_health(home, _bare_arm_free_motion(data))
     config = write_config(root, home, base, _files(data, "source", "pool", "collision_session"),

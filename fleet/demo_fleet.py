@@ -21,7 +21,7 @@ REPO = Path(__file__).resolve().parents[1]
 FULL_UPLOAD_MIN = 60.0
 #: The demo's units: serial, tool (kg), defect (joint:factor) or None.
 UNITS = (("UR5-DEMO-0101", 0.0, None), ("UR5-DEMO-0102", 2.0, None), ("UR5-DEMO-0103", 0.0, "2:3.0"))
-FLEET_SEED = 7
+FLEET_SEED = 11
 
 
 def durations(scale: float) -> dict[str, float]:

@@ -112,7 +112,7 @@ class LazyGroup(TyperGroup):
                 raise
             raise usage_error_line(exc) from None
 
-    def invoke(self, ctx: typer.Context) -> Any:
+    def invoke(self, ctx: Any) -> Any:
         """Run the chosen verb; a usage mistake anywhere below is one line on stderr and exit 2."""
         try:
             return super().invoke(ctx)
@@ -121,11 +121,11 @@ class LazyGroup(TyperGroup):
                 raise
             raise usage_error_line(exc) from None
 
-    def list_commands(self, ctx: typer.Context) -> list[str]:
+    def list_commands(self, ctx: Any) -> list[str]:
         """Return the eager commands, then the lazy verbs, in declaration order."""
         return [*super().list_commands(ctx), *(n for n in self.verbs if n not in self.commands)]
 
-    def get_command(self, ctx: typer.Context, cmd_name: str) -> Any:
+    def get_command(self, ctx: Any, cmd_name: str) -> Any:
         """Return the named command: a summary stand-in while listing, else the imported command."""
         eager = super().get_command(ctx, cmd_name)
         if eager is not None or cmd_name not in self.verbs:
@@ -144,12 +144,12 @@ class LazyGroup(TyperGroup):
         finally:
             self._listing = False
 
-    def format_help(self, ctx: typer.Context, formatter: Any) -> None:
+    def format_help(self, ctx: Any, formatter: Any) -> None:
         """Print the group's help with each verb's summary, importing no verb."""
         with self._summaries_only():
             super().format_help(ctx, formatter)
 
-    def shell_complete(self, ctx: typer.Context, incomplete: str) -> list[Any]:
+    def shell_complete(self, ctx: Any, incomplete: str) -> list[Any]:
         """Complete verb names from the summaries, importing no verb."""
         with self._summaries_only():
             return super().shell_complete(ctx, incomplete)

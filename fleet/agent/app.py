@@ -69,7 +69,8 @@ def replay_robot(path: Path) -> Any:
 
     header = read_header(path)
     config = twin_config(header.robot_model)
-    return nominal_model(config, Tool(header.tool_mass_kg, tuple(header.tool_com_m)))
+    x, y, z = header.tool_com_m
+    return nominal_model(config, Tool(header.tool_mass_kg, (x, y, z)))
 
 
 class UnitAgent:

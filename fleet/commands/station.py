@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 from rich.console import Console
 
 from fleet.errors import fail, finite, non_empty
+
+if TYPE_CHECKING:
+    from rich.progress import TaskID
 
 station_app = typer.Typer(help="EOL station automation: one unit from start to verdict, unattended.",
                           no_args_is_help=True)
@@ -78,7 +82,7 @@ class _progress_bar:  # noqa: N801 - used as a context manager like rich's own
         self.progress = Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
                                  TimeElapsedColumn(), console=console, transient=False)
         self.serial = serial
-        self.task = None
+        self.task: TaskID | None = None
 
     def __enter__(self):  # type: ignore[no-untyped-def]
         self.progress.start()
@@ -86,6 +90,8 @@ class _progress_bar:  # noqa: N801 - used as a context manager like rich's own
         return self.update
 
     def update(self, event) -> None:  # type: ignore[no-untyped-def]
+        if self.task is None:
+            return
         self.progress.update(self.task, completed=event.fraction,
                              description=f"{self.serial}: job {event.state} {event.step}")
 

@@ -45,8 +45,13 @@ class Rejection(Protocol):
     An optional `health` attribute (a dict) travels in the verdict: the unit's inspection still counts.
     """
 
-    code: str
-    reason: str
+    @property
+    def code(self) -> str:
+        """The rejection code (pipelines.data.validation, transport-side codes)."""
+
+    @property
+    def reason(self) -> str:
+        """One sentence naming what is wrong and where."""
 
 
 @dataclass(frozen=True)

@@ -13,6 +13,7 @@ jobs. The same database keeps the uploads the intake saw (accepted or rejected, 
 
 from __future__ import annotations
 
+import builtins
 import json
 import os
 import socket
@@ -277,14 +278,14 @@ class JobQueue:
         """Return one job; raise JobQueueError when there is none with that id."""
         return _job(_row(self.conn, job_id))
 
-    def list(self, state: JobState | None = None) -> list[Job]:
+    def list(self, state: JobState | None = None) -> builtins.list[Job]:
         """Return all jobs (or those in `state`), oldest first."""
-        sql, args = "SELECT * FROM jobs", ()
+        sql, args = "SELECT * FROM jobs", ()  # type: tuple[str, tuple[str, ...]]
         if state is not None:
             sql, args = sql + " WHERE state = ?", (state,)
         return [_job(r) for r in self.conn.execute(sql + " ORDER BY created_at, job_id", args)]
 
-    def events(self, job_id: str) -> list[JobEvent]:
+    def events(self, job_id: str) -> builtins.list[JobEvent]:
         """Return a job's recorded transitions in order."""
         rows = self.conn.execute("SELECT * FROM job_events WHERE job_id = ? ORDER BY id", (job_id,))
         return [JobEvent(job_id=r["job_id"], at=r["at"], from_state=r["from_state"], to_state=r["to_state"],
@@ -300,9 +301,9 @@ class JobQueue:
                                                                 None if path is None else str(path), int(accepted),
                                                                 code, reason, job_id, time.time()))
 
-    def uploads(self, serial: str | None = None) -> list[UploadRecord]:
+    def uploads(self, serial: str | None = None) -> builtins.list[UploadRecord]:
         """Return the recorded uploads (of one unit), oldest first."""
-        sql, args = "SELECT * FROM uploads", ()
+        sql, args = "SELECT * FROM uploads", ()  # type: tuple[str, tuple[str, ...]]
         if serial is not None:
             sql, args = sql + " WHERE serial = ?", (serial,)
         return [UploadRecord(**{**dict(r), "accepted": bool(r["accepted"])})

@@ -13,6 +13,7 @@ import json
 import logging
 import threading
 from collections.abc import Callable
+from typing import Any
 
 import zenoh
 
@@ -48,7 +49,7 @@ class OfferDesk:
         self._offers: dict[str, ModelOffer] = {}
         self._acks: dict[str, ModelAck] = {}
         self._lock = threading.Lock()
-        self._decls = [session.declare_queryable(keys.ALL_MODEL_OFFERS, self._on_query),
+        self._decls: list[Any] = [session.declare_queryable(keys.ALL_MODEL_OFFERS, self._on_query),
                        session.declare_subscriber(keys.ALL_MODEL_ACKS, self._on_ack)]
 
     def offer(self, serial: str, artifact: bytes, manifest_json: str) -> ModelOffer:

@@ -68,7 +68,8 @@ def run_station(run: StationRun) -> Any:
     """Drive one unit from free motion to verdict; write and return the UnitVerdict."""
     from pipelines.report.verdict import UnitVerdict, write_verdict
 
-    started_at, t0, facts = datetime.now(UTC), time.monotonic(), {}
+    started_at, t0 = datetime.now(UTC), time.monotonic()
+    facts: dict[str, Any] = {}
     try:
         with open_unit_session(run.endpoint, run.zenoh_config) as session:
             agent = UnitAgent(session, run.unit.serial, run.unit_dir / "agent",
