@@ -55,7 +55,8 @@ def write_config(root: Path, home: Path, baseline_dir: Path, source_collisions: 
               "source_collisions": [str(p.absolute()) for p in source_collisions], "gates": str(gates.absolute()),
               "known_serials": [u[0] for u in UNITS], "workers": 2, "lease_s": 60.0,
               "job": {"holdout_minutes": holdout, "select_minutes": min(10.0, holdout),
-                      "min_train_minutes": max(1.0, upload - holdout - 1.0), "max_epochs": 15, "threads": 1}}
+                      "min_train_minutes": max(1.0, upload - holdout - 1.0), "collision_ratio": "auto",
+                      "threads": 1}}
     path = root / "service.toml"
     path.write_text(tomli_w.dumps(config))
     return path

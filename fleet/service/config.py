@@ -27,7 +27,8 @@ class JobParameters(BaseModel):
     """What every fine-tune job of this service runs with (see pipelines.jobs.finetune_job.FinetuneJobSpec)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
-    collision_ratio: float | Literal["auto"] = 0.025
+    collision_ratio: float | Literal["auto"] = Field(
+        "auto", description="r_col, or 'auto': the line search (a fixed 2.5 % misses the default delay gates)")
     holdout_minutes: float = Field(15.0, gt=0, description="last minutes of the upload, never trained on")
     select_minutes: float = Field(10.0, gt=0)
     min_train_minutes: float = Field(20.0, ge=0, description="an upload needs this much beyond its holdout")

@@ -21,7 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from pipelines.acceptance.gates import GateFile, GateVerdict, check_gates, load_gates
 from pipelines.atomic import write_json_atomic
 from pipelines.data.recording import Recording, content_hash, read_recording
-from pipelines.evaluate import DetectionReport, evaluate_many
+from pipelines.evaluate import DetectionReport, clopper_pearson_upper, evaluate_many
 from pipelines.evaluate.scoring import evaluate_detectors, score_recordings
 from pipelines.export import OnnxArtifactError, export_detector, load_onnx_detector, score_recording_onnx
 from pipelines.models.base import load_detector
@@ -107,6 +107,7 @@ class Try(BaseModel):
     select_fpn_upper95_cf: float | None
     source_df_rate: float | None
     source_dd_mean_ms: float | None
+    source_dd_p95_ms: float | None = None
     chosen: bool = False
 
 
@@ -174,7 +175,8 @@ class _Context:
                              collision_windows=int(mixture.labels.sum()),
                              select_fpn_per_hour_cf=select.fpn_per_hour if select else None,
                              select_fpn_upper95_cf=select.fpn_per_hour_upper95 if select else None,
-                             source_df_rate=source.df_rate, source_dd_mean_ms=source.detection_delay_ms.mean)
+                             source_df_rate=source.df_rate, source_dd_mean_ms=source.detection_delay_ms.mean,
+                             source_dd_p95_ms=source.detection_delay_ms.p95)
 
 
 def _seen_by_baseline(baseline: Path, source: list[Recording]) -> int | None:
@@ -216,28 +218,42 @@ def _search(ctx: _Context, target: SensitivityTarget) -> tuple[NeuralDetector, l
                 or any(abs(t.collision_ratio - nxt) < 1e-12 for t in tries)):
             break
         ratio = nxt
-    best = _choose(tries, limit)
+    best = _choose(tries, limit, target)
     tries[best].chosen = True
     return models[best], tries
 
 
 class SensitivityTarget(NamedTuple):
-    """What a try must reach on the held-out source collisions: mean DD (ms) and DF rate (None: any)."""
+    """What a try must reach on the held-out source collisions: mean DD (ms), DF rate (None: any) and
+    p95 DD (ms; None: any)."""
 
     dd_mean_ms: float
     df_rate: float | None
+    dd_p95_ms: float | None = None
 
 
 def sensitivity_target(reference: dict[str, float | None], gates: GateFile, ls: LineSearch) -> SensitivityTarget:
-    """Return the mean DD (ms) and DF rate a try must reach on the held-out source collisions.
+    """Return the mean DD (ms), DF rate and p95 DD (ms) a try must reach on the held-out source collisions.
 
-    The baseline's own sensitivity within the tolerances, but never slower than the gate's mean-DD
-    limit: a try that matches a baseline slower than the gate would be chosen only to be rejected.
+    The baseline's own sensitivity within the tolerances, but never less than the gates accept: a
+    mean DD no slower than the gate's limit, a p95 DD within its limit, and (when the number of
+    held-out collisions is known) no more misses than the gate's 95 % bound allows at that evidence
+    size. A try that only matches a baseline the gates would reject is chosen only to be rejected.
     """
     ref_dd, ref_df = reference["dd_mean_ms"], reference["df_rate"]
     gate_dd = gates.detection.dd_mean_ms_max
     dd = gate_dd if ref_dd is None else min(ref_dd * (1 + ls.dd_tolerance), gate_dd)
-    return SensitivityTarget(dd, None if ref_df is None else ref_df + ls.df_tolerance)
+    df = None if ref_df is None else ref_df + ls.df_tolerance
+    events = reference.get("events")
+    if df is not None and events:
+        df = min(df, gate_df_rate(int(events), gates.detection.df_rate_upper95_max))
+    return SensitivityTarget(dd, df, gates.detection.dd_p95_ms_max)
+
+
+def gate_df_rate(events: int, df_upper95_max: float) -> float:
+    """Return the largest measured DF rate k/n whose Clopper–Pearson 95 % bound passes the gate (−1: none)."""
+    passing = [k for k in range(events + 1) if (clopper_pearson_upper(k, events) or 1.0) <= df_upper95_max]
+    return max(passing) / events if passing else -1.0
 
 
 def _as_sensitive(attempt: Try, target: SensitivityTarget) -> bool:
@@ -245,17 +261,21 @@ def _as_sensitive(attempt: Try, target: SensitivityTarget) -> bool:
         return False
     dd_ok = attempt.source_dd_mean_ms <= target.dd_mean_ms
     df_ok = target.df_rate is None or attempt.source_df_rate <= target.df_rate
-    return dd_ok and df_ok
+    p95_ok = (target.dd_p95_ms is None or attempt.source_dd_p95_ms is None
+              or attempt.source_dd_p95_ms <= target.dd_p95_ms)
+    return dd_ok and df_ok and p95_ok
 
 
-def _choose(tries: list[Try], limit: float) -> int:
-    """Pick the most sensitive try whose false alarms pass; otherwise the one with fewest false alarms."""
+def _choose(tries: list[Try], limit: float, target: SensitivityTarget | None = None) -> int:
+    """Pick the most sensitive try whose false alarms pass (one that reaches `target` first); otherwise
+    the one with fewest false alarms."""
     def fpn(t: Try) -> float:
         return t.select_fpn_upper95_cf if t.select_fpn_upper95_cf is not None else float("inf")
 
     passing = [i for i, t in enumerate(tries) if fpn(t) <= limit]
     if passing:
-        return min(passing, key=lambda i: (tries[i].source_df_rate or 0.0, tries[i].source_dd_mean_ms or 1e9))
+        return min(passing, key=lambda i: (target is not None and not _as_sensitive(tries[i], target),
+                                           tries[i].source_df_rate or 0.0, tries[i].source_dd_mean_ms or 1e9))
     return min(range(len(tries)), key=lambda i: fpn(tries[i]))
 
 
@@ -276,7 +296,8 @@ def calibrate_threshold(detector: NeuralDetector, recordings: list[Recording], g
 def _reference(ctx: _Context) -> dict[str, float | None]:
     """The sensitivity to match: the baseline on the held-out collisions of its own (source) units."""
     report = _evaluate(ctx.baseline, ctx.source.holdout, ctx.gates, ctx.gates.threshold)
-    return {"dd_mean_ms": report.detection_delay_ms.mean, "df_rate": report.df_rate}
+    return {"dd_mean_ms": report.detection_delay_ms.mean, "df_rate": report.df_rate,
+            "dd_p95_ms": report.detection_delay_ms.p95, "events": float(report.events)}
 
 
 def _train(ctx: _Context, target: SensitivityTarget | None) -> tuple[NeuralDetector, list[Try]]:
@@ -322,7 +343,8 @@ def run_finetune_job(spec: FinetuneJobSpec) -> FinetuneResult:
     target = sensitivity_target(reference, gates, spec.line_search) if spec.collision_ratio == "auto" else None
     model, tries = _train(ctx, target)
     if target is not None:
-        reference = {**reference, "target_dd_mean_ms": target.dd_mean_ms, "target_df_rate": target.df_rate}
+        reference = {**reference, "target_dd_mean_ms": target.dd_mean_ms, "target_df_rate": target.df_rate,
+                     "target_dd_p95_ms": target.dd_p95_ms}
     threshold = gates.threshold
     if spec.calibrate_threshold:
         threshold = calibrate_threshold(model, ctx.target.select, gates, spec.fpn_target_per_hour)

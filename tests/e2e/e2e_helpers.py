@@ -121,7 +121,7 @@ def write_service_config(tiny: TinyFleet, home: Path, **overrides: object) -> Pa
               "source_collisions": [str(p) for p in tiny.source_collisions], "gates": str(tiny.gates),
               "workers": 1, "lease_s": 30.0, "max_attempts": 3,
               "job": {"holdout_minutes": 0.5, "select_minutes": 0.3, "min_train_minutes": 0.5, "max_epochs": 1,
-                      "batch_size": 512, "threads": 1}, **overrides}
+                      "batch_size": 512, "threads": 1, "collision_ratio": 0.025}, **overrides}
     path = home / "service.toml"
     path.write_text(tomli_w.dumps(config))
     return path

@@ -11,7 +11,7 @@ import pytest
 from pydantic import ValidationError
 
 from pipelines.acceptance.gates import load_gates
-from pipelines.jobs.finetune_job import LineSearch, SensitivityTarget, Try, _search, sensitivity_target
+from pipelines.jobs.finetune_job import LineSearch, SensitivityTarget, Try, _search, gate_df_rate, sensitivity_target
 
 GATES = load_gates()  # mean DD limit 20 ms, FPn upper bound limit with CF from the default file
 FP_LIMIT = GATES.false_positives.fpn_per_hour_upper95_max_cf
@@ -80,3 +80,25 @@ def test_search_never_halves_below_the_sweeps_bottom_ratio():
 def test_a_first_ratio_outside_the_range_is_refused():
     with pytest.raises(ValidationError, match="outside"):
         LineSearch(start=0.2)
+
+
+def test_the_df_target_never_allows_more_misses_than_the_gates_bound_accepts_at_that_evidence():
+    # 152 held-out collisions: 2 misses bound the DF rate at 4.1 %, 3 at 5.02 % (> 5 %): at most 2 may be missed
+    assert gate_df_rate(152, 0.05) == pytest.approx(2 / 152)
+    assert gate_df_rate(40, 0.05) == -1.0  # even 0 of 40 bounds it at 7.2 %: no try can pass
+    target = sensitivity_target({"dd_mean_ms": 22.7, "df_rate": 0.013, "events": 152.0}, GATES, LineSearch())
+    assert target.df_rate == pytest.approx(2 / 152)  # the baseline + 2 points (3.3 %) would let 5 misses through
+    assert target.dd_p95_ms == GATES.detection.dd_p95_ms_max
+    no_count = sensitivity_target({"dd_mean_ms": 22.7, "df_rate": 0.013}, GATES, LineSearch())
+    assert no_count.df_rate == pytest.approx(0.033)
+
+
+def test_search_doubles_while_the_p95_delay_is_over_the_gate():
+    def run_try(ratio: float, index: int):
+        p95 = {0.025: 45.0, 0.05: 41.0, 0.1: 36.0}[ratio]
+        return f"model@{ratio}", Try(collision_ratio=ratio, target_windows=1000, collision_windows=10,
+                                     select_fpn_per_hour_cf=0.0, select_fpn_upper95_cf=0.0, source_df_rate=0.0,
+                                     source_dd_mean_ms=18.0, source_dd_p95_ms=p95)
+    ctx = SimpleNamespace(spec=SimpleNamespace(line_search=LineSearch()), gates=GATES, run_try=run_try)
+    model, tries = _search(ctx, _target(18.0))
+    assert [t.collision_ratio for t in tries] == [0.025, 0.05, 0.1] and model == "model@0.1"

@@ -15,7 +15,8 @@ from fleet.service.jobs import JobQueue
 from fleet.service.pool import WorkerPool
 
 REPO = Path(__file__).resolve().parents[2]
-PARAMS = JobParameters(holdout_minutes=0.5, select_minutes=0.3, max_epochs=1, threads=1, batch_size=512)
+PARAMS = JobParameters(holdout_minutes=0.5, select_minutes=0.3, max_epochs=1, threads=1, batch_size=512,
+                       collision_ratio=0.025)
 
 _SERVE = """
 import sys, time

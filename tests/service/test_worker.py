@@ -10,7 +10,8 @@ from fleet.service.config import JobParameters
 from fleet.service.jobs import JobQueue
 from fleet.service.worker import ProgressEvent, build_spec, job_dir, run_job
 
-PARAMS = JobParameters(holdout_minutes=0.5, select_minutes=0.3, max_epochs=1, threads=1, batch_size=512)
+PARAMS = JobParameters(holdout_minutes=0.5, select_minutes=0.3, max_epochs=1, threads=1, batch_size=512,
+                       collision_ratio=0.025)
 
 
 def file_sha(path: Path) -> str:
