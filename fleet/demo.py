@@ -8,7 +8,7 @@ signs and offers the model, the unit installs it and the station verifies it on 
 its verdict. Ends with the registry listing and each unit's verdict. Durations are the full-scale
 ones (60 min upload) times `--scale`; the run prints what full scale would take.
 
-    python -m fleet.demo [DIR] [--scale 0.2]
+    python -m fleet.demo [DIR] [--scale=0.5]
 """
 
 from __future__ import annotations
@@ -85,7 +85,7 @@ def main(argv: list[str]) -> None:
     """Run the demo into runs/demo (or DIR) at `--scale` of the full-scale durations."""
     torch.set_num_threads(1)
     args = [a for a in argv if not a.startswith("--scale")]
-    scale = float(next((a.split("=", 1)[1] for a in argv if a.startswith("--scale=")), 0.2))
+    scale = float(next((a.split("=", 1)[1] for a in argv if a.startswith("--scale=")), 0.5))
     root = Path(args[0]) if args else Path("runs/demo")
     for stale in ("job", "home", "stations"):
         shutil.rmtree(root / stale, ignore_errors=True)

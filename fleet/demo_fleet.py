@@ -126,6 +126,10 @@ def summarize(home: Path, results: list[dict[str, Any]], scale: float, elapsed_s
                           f"sha256 {row.sha256[:12]})", highlight=False)
     for r in results:
         _print_verdict(home, r, scale, console)
+    index = home / "units" / "index.html"
+    if index.is_file():
+        console.print(f"  acceptance reports: {index} (one page per unit; `fleet report index` rebuilds it)",
+                      highlight=False)
     console.rule(f"done in {elapsed_s:.0f} s (scale {scale:g}); verdicts under {home / 'units'}")
 
 

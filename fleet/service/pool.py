@@ -2,7 +2,7 @@
 
 A `concurrent.futures.ProcessPoolExecutor` (spawn) runs at most `config.workers` jobs at once. The
 pool's process claims each job under its own worker id, and the child heartbeats and moves it under
-that id; children die with the pool's process (Linux parent-death signal), so a service killed
+that id; children die with the pool's process (each watches its parent pid), so a service killed
 mid-job leaves no orphan writing into the job folder, and the restarted service's `recover()`
 re-queues the job. A child that crashes gives its job back to the queue. Progress events from the
 children reach the `progress` callable in the pool's process (`poll()` drains them).
@@ -10,11 +10,9 @@ children reach the `progress` callable in the pool's process (`poll()` drains th
 
 from __future__ import annotations
 
-import ctypes
 import os
 import queue as queue_mod
-import signal
-import sys
+import threading
 import time
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -25,19 +23,21 @@ from fleet.service.config import ServiceConfig
 from fleet.service.jobs import Job, JobQueue, JobQueueError, worker_id
 from fleet.service.worker import JobOutcome, ProgressCallback, ProgressEvent, run_job
 
-_PR_SET_PDEATHSIG = 1
 _child_progress: Any = None
 
 
-def _die_with_parent(parent_pid: int) -> None:
-    """Ask Linux to kill this process when its parent dies; exit now if the parent is already gone."""
-    if sys.platform.startswith("linux"):
-        try:
-            ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
-        except OSError:
-            pass
-    if os.getppid() != parent_pid:  # the parent died before the signal was armed
+def _die_with_parent(parent_pid: int, period_s: float = 0.25) -> None:
+    """Exit this process within `period_s` of its parent's death (a daemon thread watches the parent pid:
+    an orphan is re-parented, so its parent pid changes); exit now if the parent is already gone."""
+    if os.getppid() != parent_pid:
         os._exit(1)
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(period_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="die-with-parent", daemon=True).start()
 
 
 def _init_child(progress_queue: Any, parent_pid: int) -> None:

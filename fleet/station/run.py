@@ -11,6 +11,7 @@ Exit code: 0 accepted, 1 rejected (by the intake, the gates or the verification)
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -93,6 +94,7 @@ def run_station(run: StationRun) -> Any:
         verdict = UnitVerdict(**common, finished_at=datetime.now(UTC), outcome="error", exit_code=EXIT["error"],
                               reasons=[*reasons, f"verdict evidence refused: {exc}"])
     write_verdict(run.home, verdict)
+    _write_report(run.home, verdict.serial)
     return verdict
 
 
@@ -167,3 +169,16 @@ def _events(alarms: Any, recording: Any) -> Any:
     grace = int(round(GRACE_MS * recording.header.rate_hz / 1000.0))
     return event_outcome(alarms.astype(bool), recording.collision.astype(bool), segment_start_mask(None, n),
                          grace_samples=grace, tolerance_samples=0)
+
+
+def _write_report(home: Path, serial: str) -> None:
+    """Write the unit's acceptance report and the index; a report that cannot be built is logged, never fatal
+    (the verdict is the record; `fleet report --serial SN` rebuilds the report later)."""
+    from fleet.station.reports import write_unit_reports
+
+    try:
+        html, index = write_unit_reports(home, serial)
+    except Exception as exc:  # noqa: BLE001 - the verdict stands without its report
+        logging.getLogger(__name__).warning("acceptance report of %s not written: %s", serial, exc)
+        return
+    logging.getLogger(__name__).info("acceptance report %s, index %s", html, index)

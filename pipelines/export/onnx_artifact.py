@@ -318,7 +318,8 @@ class WindowScorer:
         self._session = session
         self._binding = session.io_binding()
         self._binding.bind_cpu_input(INPUT_NAME, self.window)
-        self._binding.bind_output(OUTPUT_NAME, "cpu", 0, np.float32, [1], self._probability.ctypes.data)
+        address = self._probability.__array_interface__["data"][0]
+        self._binding.bind_output(OUTPUT_NAME, "cpu", 0, np.float32, [1], address)
 
     def __call__(self, window: np.ndarray) -> float:
         """Return P(collision) of one raw window [6, W]."""
