@@ -38,7 +38,10 @@ def test_an_accepted_job_publishes_with_lineage_datasets_and_contract(reg: Regis
     import json
 
     job = json.loads((spec.out / "job.json").read_text())
-    assert hashes == set(sum(job["hashes"]["target"].values(), []) + sum(job["hashes"]["source"].values(), []))
+    uploaded = [f["sha256"] for f in job["target_files"]]  # the upload's files as sent, by file hash
+    assert uploaded and {d.sha256 for d in manifest.datasets if d.role == "upload"} == set(uploaded)
+    assert hashes == set(sum(job["hashes"]["target"].values(), []) + sum(job["hashes"]["source"].values(), [])
+                         + uploaded)
     assert manifest.gate is not None and manifest.gate["accepted"] is True
     assert manifest.contract is not None and manifest.contract.threshold == result.threshold
     assert manifest.hyperparameters.r_col == result.collision_ratio

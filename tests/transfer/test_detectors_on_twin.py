@@ -22,6 +22,7 @@ from pipelines.models import load_detector
 from pipelines.models.mob import MOBConfig, MOBFrictionDetector
 from pipelines.sim import Session, simulate, twin_config
 from pipelines.train import train_detector
+from pipelines.train.mob_fit import fit_mob
 
 SETTINGS = {"threshold": 0.99, "cf_ms": 1, "grace_ms": 50}
 
@@ -42,9 +43,9 @@ def test_mnn_beats_the_model_based_detector_on_held_out_twin_data(transfer_data,
     mnns += [train_detector("mnn", "ver4", training, **transfer_data.baseline_training, seed=s) for s in (1, 2)]
     mob_fit = [read_recording(p) for p in transfer_data.source_collisions]
     ksigma = MOBFrictionDetector(MOBConfig(policy="ksigma"))
-    ksigma.fit(mob_fit)
+    fit_mob(ksigma, mob_fit)
     paper = MOBFrictionDetector(MOBConfig(policy="paper"))
-    paper.fit(mob_fit)
+    fit_mob(paper, mob_fit)
     per_seed = [evaluate_detectors([m], held_out_sessions, **SETTINGS) for m in mnns]
     k = evaluate_detectors([ksigma], held_out_sessions, **SETTINGS)
     p = evaluate_detectors([paper], held_out_sessions, **SETTINGS)
