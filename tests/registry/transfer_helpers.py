@@ -5,19 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-LENIENT_GATES = """schema_version = 1
-name = "test-lenient"
-robot_model = "ur5"
-[detection]
-df_rate_upper95_max = 1.0
-dd_mean_ms_max = 10000
-dd_p95_ms_max = 10000
-[false_positives]
-fpn_per_hour_upper95_max_cf = 100000
-[evidence]
-min_collisions = 1
-min_free_motion_minutes = 0.5
-"""
+LENIENT_GATES = (Path(__file__).resolve().parents[1] / "lenient_gates.toml").read_text()
 #: the same, but asking for more collisions than any test set has: every job is rejected
 STRICT_GATES = LENIENT_GATES.replace("min_collisions = 1", "min_collisions = 100000")
 

@@ -17,19 +17,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-LENIENT = """schema_version = 1
-name = "test-lenient"
-robot_model = "ur5"
-[detection]
-df_rate_upper95_max = 1.0
-dd_mean_ms_max = 10000
-dd_p95_ms_max = 10000
-[false_positives]
-fpn_per_hour_upper95_max_cf = {fpn}
-[evidence]
-min_collisions = 1
-min_free_motion_minutes = 0.5
-"""
+LENIENT = (Path(__file__).resolve().parents[1] / "lenient_gates.toml").read_text().replace(
+    "fpn_per_hour_upper95_max_cf = 100000", "fpn_per_hour_upper95_max_cf = {fpn}")
 DEFECT_JOINT, DEFECT_FACTOR = 2, 3.0  # joint 3 (index 2) drags
 T0 = datetime(2026, 12, 1, 8, 0, tzinfo=UTC)
 

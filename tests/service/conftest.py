@@ -7,19 +7,8 @@ from pathlib import Path
 
 import pytest
 
-LENIENT_GATES = """schema_version = 1
-name = "test-lenient"
-robot_model = "ur5"
-[detection]
-df_rate_upper95_max = 1.0
-dd_mean_ms_max = 10000
-dd_p95_ms_max = 10000
-[false_positives]
-fpn_per_hour_upper95_max_cf = 100000
-[evidence]
-min_collisions = 1
-min_free_motion_minutes = 0.4
-"""
+LENIENT_GATES = (Path(__file__).resolve().parents[1] / "lenient_gates.toml").read_text().replace(
+    "min_free_motion_minutes = 0.5", "min_free_motion_minutes = 0.4")
 
 
 @dataclass
