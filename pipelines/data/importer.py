@@ -178,19 +178,30 @@ def load_import_map(path: str | Path) -> ImportMap:
 
 
 def read_log_table(path: str | Path) -> pa.Table:
-    """Read a CSV (one header row) or Parquet log file into an Arrow table; LogImportError if unreadable."""
+    """Read a CSV (one header row, plain or gzip-compressed) or Parquet log into an Arrow table.
+
+    LogImportError if the file is absent, unreadable or of another format.
+    """
     path = Path(path)
     if not path.is_file():
         raise LogImportError(f"{path}: no such log file")
-    suffix = path.suffix.lower()
+    suffix = _log_suffix(path)
     try:
         if suffix in (".parquet", ".pq"):
             return pq.read_table(path)
-        if suffix in (".csv", ".txt"):
-            return pa_csv.read_csv(path)
+        if suffix in (".csv", ".txt", ".csv.gz", ".txt.gz"):
+            return pa_csv.read_csv(path)  # Arrow inflates gzip from the file name
     except (OSError, pa.ArrowException) as exc:
         raise LogImportError(f"{path}: cannot read as {suffix[1:]} ({_short(exc)})") from None
-    raise LogImportError(f"{path}: unknown log format {suffix!r}; use .csv or .parquet")
+    raise LogImportError(f"{path}: unknown log format {suffix!r}; use .csv, .csv.gz or .parquet")
+
+
+def _log_suffix(path: Path) -> str:
+    """The log's format suffix in lower case, keeping a compression suffix with its inner one ('.csv.gz')."""
+    suffixes = [s.lower() for s in path.suffixes]
+    if len(suffixes) >= 2 and suffixes[-1] == ".gz":
+        return "".join(suffixes[-2:])
+    return path.suffix.lower()
 
 
 def _short(exc: Exception) -> str:
@@ -348,7 +359,8 @@ def import_log(path: str | Path, imap: ImportMap, urdf: str | Path, *, serial: s
         serial=serial or unit.serial, robot_model=unit.robot_model, urdf_sha256=robot.urdf_sha256,
         tool_mass_kg=unit.tool_mass_kg, tool_com_m=unit.tool_com_m, rate_hz=rate_hz,
         scenario=scenario or unit.scenario or ("collision" if arrays["collision"].any() else "free_motion"),
-        source="import", observer_gain=tuple(float(g) for g in gain), session=path.stem,
+        source="import", observer_gain=tuple(float(g) for g in gain),
+        session=path.name[:len(path.name) - len(_log_suffix(path))],
         extra={"import_file": path.name, "import_sha256": _file_sha256(path), "import_map": imap.name,
                "rows_reordered": int(np.count_nonzero(order != np.arange(len(order)))),
                "segments": int(np.count_nonzero(starts))})

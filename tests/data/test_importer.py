@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gzip
 import textwrap
 from pathlib import Path
 
@@ -189,3 +190,16 @@ def test_shipped_maps_load():
     for path in maps:
         imap = load_import_map(path)
         assert imap.name == path.stem
+
+
+def test_a_gzip_compressed_csv_imports_like_the_plain_one(tmp_path, map_file, logkit):
+    plain = logkit.write_csv(tmp_path / "unit.csv", logkit.columns())
+    packed = tmp_path / "unit.csv.gz"
+    packed.write_bytes(gzip.compress(plain.read_bytes(), mtime=0))
+    imap = load_import_map(map_file)
+    a, b = import_log(plain, imap, "ur5"), import_log(packed, imap, "ur5")
+    assert np.array_equal(a.tau_mob, b.tau_mob) and np.array_equal(a.collision, b.collision)
+    assert b.header.session == "unit"
+    (tmp_path / "bad.csv.gz").write_bytes(b"not gzip at all")
+    with pytest.raises(LogImportError, match=r"bad.csv.gz: cannot read as csv.gz"):
+        import_log(tmp_path / "bad.csv.gz", imap, "ur5")
