@@ -38,6 +38,8 @@ class FleetGroup(LazyGroup):
                             "The fleet service: upload intake, fine-tune jobs, publication, model offers."),
         "agent": LazyVerb("fleet.commands.agent:agent_app",
                           "The unit's agent: upload free motion, install signed models, run the detector."),
+        "router": LazyVerb("fleet.commands.router:router_app",
+                           "The plant's Zenoh router: user/password sign-in and per-unit access rules."),
         "station": LazyVerb("fleet.commands.station:station_app",
                             "EOL station automation: one unit from start to verdict, unattended."),
         "report": LazyVerb("fleet.commands.report:report_app",

@@ -32,6 +32,9 @@ def run_cmd(
     home: Path | None = typer.Option(None, "--home", help="fleet state folder (default: FLEET_HOME)"),
     endpoint: str | None = typer.Option(None, "--endpoint", help="the fleet service's Zenoh endpoint"),
     job_timeout: float = typer.Option(1800.0, "--job-timeout", callback=finite(0.0, low_open=True)),
+    zenoh_config: Path | None = typer.Option(None, "--zenoh-config",
+                                             help="the unit's client config (its credentials, from `fleet station "
+                                                  "provision`); default: a loopback peer"),
 ) -> None:
     """Upload the unit's free motion, wait for its model, install and ack it, replay it through the detector."""
     import time
@@ -47,7 +50,7 @@ def run_cmd(
     unit = TwinUnit(serial=serial, fleet_seed=seed, robot=robot)
     path = replay or unit.record("free_motion", minutes, state / "recordings" / "free_motion.parquet")
     robot_model = read_header(path).robot_model
-    with open_unit_session(endpoint) as session:
+    with open_unit_session(endpoint, zenoh_config) as session:
         agent = UnitAgent(session, serial, state, keys)
         try:
             result = agent.upload(path, session_id=f"agent-{int(time.time())}", robot_model=robot_model)

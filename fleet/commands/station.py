@@ -1,4 +1,8 @@
-"""`fleet station run`: one unit at the EOL station, from free motion to verdict (exit 0 / 1 / 2)."""
+"""`fleet station run`: one unit at the EOL station, from free motion to verdict (exit 0 / 1 / 2).
+
+`fleet station provision --serial SN` issues the unit's router credentials (a station step, before the
+unit first connects to a plant router); `fleet station revoke --serial SN` withdraws them.
+"""
 
 from __future__ import annotations
 
@@ -8,12 +12,13 @@ from typing import TYPE_CHECKING
 import typer
 from rich.console import Console
 
-from fleet.errors import fail, finite, non_empty
+from fleet.errors import fail, finite, non_empty, user_errors
 
 if TYPE_CHECKING:
     from rich.progress import TaskID
 
-station_app = typer.Typer(help="EOL station automation: one unit from start to verdict, unattended.",
+station_app = typer.Typer(help="EOL station automation: one unit from start to verdict, unattended; its router "
+                          "credentials.",
                           no_args_is_help=True)
 
 
@@ -53,6 +58,9 @@ def run_cmd(
     station: str = typer.Option("eol-1", "--station", help="station name in the verdict"),
     home: Path | None = typer.Option(None, "--home", help="fleet state folder (default: FLEET_HOME)"),
     endpoint: str | None = typer.Option(None, "--endpoint", help="the fleet service's Zenoh endpoint"),
+    zenoh_config: Path | None = typer.Option(None, "--zenoh-config",
+                                             help="the unit's client config (its credentials, from `fleet station "
+                                                  "provision`); default: a loopback peer"),
 ) -> None:
     """Run the station program on a unit, upload, wait for its model, install, verify; write the verdict."""
     from fleet.agent.app import TwinUnit
@@ -64,7 +72,7 @@ def run_cmd(
     unit = TwinUnit(serial=serial, fleet_seed=seed, robot=robot, tool_kg=tool_kg, defects=parse_defect(defect))
     run = StationRun(unit=unit, home=resolve_home(home), minutes=minutes, verify_minutes=verify_minutes,
                      probe_minutes=probe_minutes, replay=replay, endpoint=endpoint, station=station,
-                     job_timeout_s=job_timeout)
+                     job_timeout_s=job_timeout, zenoh_config=str(zenoh_config) if zenoh_config else None)
     with _progress_bar(console, serial) as on_progress:
         run.on_progress = on_progress
         verdict = run_station(run)
@@ -73,6 +81,45 @@ def run_cmd(
                   f"{'; '.join(verdict.reasons)}", highlight=False)
     console.print(f"  verdict: {unit_dir(run.home, serial) / 'verdict.json'}", highlight=False)
     raise typer.Exit(verdict.exit_code)
+
+
+@station_app.command("provision")
+def provision_cmd(
+    serial: str = typer.Option(..., "--serial", callback=non_empty, help="the unit's serial number"),
+    router: list[str] | None = typer.Option(None, "--router", help="router endpoint(s) the unit connects to "
+                                            "(default: FLEET_ZENOH_ENDPOINT or tcp/127.0.0.1:7447)"),
+    tls_ca: Path | None = typer.Option(None, "--tls-ca", help="plant CA (PEM) for a tls/ router endpoint"),
+    credentials: Path | None = typer.Option(None, "--credentials", help="credential store "
+                                            "(default: FLEET_HOME/credentials)"),
+    home: Path | None = typer.Option(None, "--home", help="fleet state folder (default: FLEET_HOME)"),
+) -> None:
+    """Issue the unit's router credentials and write its client config (0600); restart the router to apply."""
+    from fleet.commands.router import open_store, router_endpoints
+    from fleet.transport.access import CredentialError
+
+    store = open_store(credentials, home)
+    with user_errors(CredentialError, ValueError):
+        cred = store.provision_unit(serial, router_endpoints(router), tls_ca)
+    Console().print(f"{serial}: user {cred.username}, client config {store.client_config_path(cred.username)} "
+                    "(0600; give it to the unit as --zenoh-config); restart the router to apply", highlight=False)
+
+
+@station_app.command("revoke")
+def revoke_cmd(
+    serial: str = typer.Option(..., "--serial", callback=non_empty, help="the unit's serial number"),
+    credentials: Path | None = typer.Option(None, "--credentials", help="credential store "
+                                            "(default: FLEET_HOME/credentials)"),
+    home: Path | None = typer.Option(None, "--home", help="fleet state folder (default: FLEET_HOME)"),
+) -> None:
+    """Revoke the unit's router credentials; the router refuses them from its next restart on."""
+    from fleet.commands.router import open_store
+    from fleet.transport.access import CredentialError
+
+    store = open_store(credentials, home)
+    with user_errors(CredentialError, ValueError):
+        cred = store.revoke_unit(serial)
+    Console().print(f"{serial}: {cred.username} revoked at {cred.revoked_at:%Y-%m-%d %H:%M:%S} UTC; "
+                    "restart the router to apply", highlight=False)
 
 
 class _progress_bar:  # noqa: N801 - used as a context manager like rich's own

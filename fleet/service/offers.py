@@ -83,6 +83,8 @@ class OfferDesk:
     def _on_ack(self, sample: zenoh.Sample) -> None:
         try:
             ack = parse_message(ModelAck, sample.payload.to_bytes())
+            if ack.serial != keys.parse_unit_key(str(sample.key_expr)):
+                raise MessageError("bad_message", f"ack for unit {ack.serial} put under another unit's key")
         except MessageError as err:
             log.warning("model ack on %s refused: %s", sample.key_expr, err.reason)
             return

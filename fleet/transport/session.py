@@ -2,7 +2,9 @@
 
 The embedded default is a peer on loopback (`peer.json5`): the service listens on one endpoint
 (`FLEET_ZENOH_ENDPOINT`, default tcp/127.0.0.1:7447) and every unit or station connects to it. A plant
-uses `client.json5` against its routers; `router.json5` runs a router inside a Python process.
+uses `client.json5` against its routers (or a unit's own client config with its credentials, written by
+`fleet station provision`); `fleet router run` runs the plant's router, with its access rules, inside a
+Python process (`fleet.transport.access`).
 """
 
 from __future__ import annotations
@@ -56,13 +58,32 @@ def open_session(config: str | Path | None = None, *, listen: list[str] | None =
     return zenoh.open(build_config(config, listen=listen, connect=connect, overrides=overrides))
 
 
+def is_client_config(config: str | Path | None) -> bool:
+    """True when the JSON5 config's mode is `client` (a plant session that signs in to a router)."""
+    if config is None:
+        return False
+    return json.loads(zenoh.Config.from_file(str(config_path(config))).get_json("mode")) == "client"
+
+
+def _router_endpoints(endpoint: str | None) -> list[str] | None:
+    """A client's routers: `endpoint`, else `FLEET_ZENOH_ENDPOINT`, else None (the config file's own)."""
+    explicit = endpoint or os.environ.get(ENDPOINT_ENV, "").strip()
+    return [explicit] if explicit else None
+
+
 def open_service_session(endpoint: str | None = None, config: str | Path | None = None) -> zenoh.Session:
-    """Open the service's session: a peer listening on `endpoint` (default: `default_endpoint()`)."""
+    """Open the service's session: a peer listening on `endpoint` (default: `default_endpoint()`), or, with a
+    client config, a client of the plant's router at `endpoint` (default: the config's connect endpoints)."""
+    if is_client_config(config):
+        return open_session(config, connect=_router_endpoints(endpoint))
     return open_session(config, listen=[endpoint or default_endpoint()])
 
 
 def open_unit_session(endpoint: str | None = None, config: str | Path | None = None) -> zenoh.Session:
-    """Open a unit's or station's session: a peer (or client) connecting to the service's `endpoint`."""
+    """Open a unit's or station's session: a peer connecting to the service's `endpoint`, or, with a client
+    config (its credentials), a client of the plant's router at `endpoint` (default: the config's)."""
+    if is_client_config(config):
+        return open_session(config, connect=_router_endpoints(endpoint), listen=[])
     return open_session(config, connect=[endpoint or default_endpoint()], listen=[])
 
 
