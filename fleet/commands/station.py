@@ -17,8 +17,7 @@ from fleet.errors import fail, finite, non_empty, user_errors
 if TYPE_CHECKING:
     from rich.progress import TaskID
 
-station_app = typer.Typer(help="EOL station automation: one unit from start to verdict, unattended; its router "
-                          "credentials.",
+station_app = typer.Typer(help="EOL station automation: one unit from start to verdict, unattended.",
                           no_args_is_help=True)
 
 
