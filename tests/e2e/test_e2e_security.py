@@ -24,7 +24,7 @@ from fleet.agent.uploader import upload_file
 from fleet.service.intake import Intake
 from fleet.service.offers import OfferDesk, build_offer
 from fleet.transport import keys
-from fleet.transport.access import CredentialStore, open_router, unit_username
+from fleet.transport.access import CredentialStore, TlsFiles, open_router, unit_username
 from fleet.transport.chunks import plan_upload, put_reliable, read_chunk
 from fleet.transport.messages import JobProgress, ModelAck
 from fleet.transport.session import build_config, open_unit_session
@@ -237,6 +237,68 @@ def test_unsigned_or_foreign_signed_offers_are_refused_and_the_model_stays(plant
     finally:
         agent.close()
         desk.close()
+
+
+def test_over_tls_units_sign_in_and_the_rules_hold(tmp_path: Path) -> None:
+    tls, stranger_ca = _certificates(tmp_path / "plant"), _certificates(tmp_path / "stranger").root_ca
+    endpoint = free_endpoint().replace("tcp/", "tls/")
+    store = CredentialStore(tmp_path / "credentials")
+    store.provision_service("fleet-service", [endpoint], tls.root_ca)
+    cred = store.provision_unit(UNIT_A, [endpoint], tls.root_ca)
+    router = open_router(store, [endpoint], tls)
+    try:
+        with open_unit_session(endpoint, store.client_config_path("service-fleet-service")) as service, \
+                open_unit_session(endpoint, store.client_config_path(cred.username)) as unit:
+            seen = _counter(service, f"{keys.PREFIX}/**")
+            for index in range(N):
+                put_reliable(unit, keys.upload_chunk(UNIT_B, "s1", index), b"forged")
+            _flush(unit, seen, UNIT_A)
+            assert [k for k in seen if UNIT_B in k] == []
+        untrusting = build_config(store.client_config_path(cred.username), connect=[endpoint])
+        untrusting.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(str(stranger_ca)))
+        refused = _refused(untrusting, attempts=1)
+        print(f"tls: {N} forged puts, 0 arrived; a client that does not trust the router's CA refused: {refused}")
+        assert refused == 1
+    finally:
+        router.close()
+
+
+def _certificates(folder: Path) -> TlsFiles:
+    """A throw-away CA and a router certificate for 127.0.0.1 / localhost signed by it (PEM files)."""
+    import datetime
+    import ipaddress
+
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import NameOID
+
+    folder.mkdir(parents=True)
+    now = datetime.datetime.now(datetime.UTC)
+
+    def issue(subject: str, key, issuer: str, issuer_key, *, ca: bool) -> x509.Certificate:  # noqa: ANN001
+        builder = (x509.CertificateBuilder()
+                   .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, subject)]))
+                   .issuer_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, issuer)]))
+                   .public_key(key.public_key()).serial_number(x509.random_serial_number())
+                   .not_valid_before(now - datetime.timedelta(minutes=5))
+                   .not_valid_after(now + datetime.timedelta(days=1))
+                   .add_extension(x509.BasicConstraints(ca=ca, path_length=None), critical=True))
+        if not ca:
+            builder = builder.add_extension(x509.SubjectAlternativeName(
+                [x509.DNSName("localhost"), x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]), critical=False)
+        return builder.sign(issuer_key, hashes.SHA256())
+
+    ca_key, router_key = ec.generate_private_key(ec.SECP256R1()), ec.generate_private_key(ec.SECP256R1())
+    ca = issue("plant-ca", ca_key, "plant-ca", ca_key, ca=True)
+    files = TlsFiles(folder / "ca.pem", folder / "router.pem", folder / "router.key")
+    files.root_ca.write_bytes(ca.public_bytes(serialization.Encoding.PEM))
+    files.certificate.write_bytes(issue("router", router_key, "plant-ca", ca_key, ca=False)
+                                  .public_bytes(serialization.Encoding.PEM))
+    files.private_key.write_bytes(router_key.private_bytes(serialization.Encoding.PEM,
+                                                           serialization.PrivateFormat.PKCS8,
+                                                           serialization.NoEncryption()))
+    return files
 
 
 # --- signed unit models from a real registry, and from a registry this fleet does not trust ----------
