@@ -162,3 +162,40 @@ def test_station_provision_and_revoke_on_the_command_line(tmp_path: Path) -> Non
     assert "revoked 20" in listed.stdout
     store = CredentialStore(tmp_path / "home" / "credentials")
     assert store.active() == [] and _mode(store.root) == 0o700
+
+
+DEPLOY = REPO / "deploy"
+
+
+def test_every_deploy_zenoh_config_is_one_zenoh_reads() -> None:
+    for path in sorted((DEPLOY / "zenoh").glob("*.json5")):
+        assert zenoh.Config.from_file(str(path)) is not None, path
+
+
+def _no_nulls(value: object) -> object:
+    """Drop the null fields zenoh fills into a config it read back."""
+    if isinstance(value, dict):
+        return {k: _no_nulls(v) for k, v in value.items() if v is not None}
+    if isinstance(value, list):
+        return [_no_nulls(v) for v in value]
+    return value
+
+
+def test_the_plant_router_example_is_what_the_store_renders(tmp_path: Path) -> None:
+    example = zenoh.Config.from_file(str(DEPLOY / "zenoh" / "router-plant.example.json5"))
+    store = CredentialStore(tmp_path / "c")
+    store.provision_service("fleet-service", [ROUTER])
+    store.provision_unit("UR5-0001", [ROUTER])
+    assert _no_nulls(json.loads(example.get_json("access_control"))) == access_control(store.all())
+    tls = zenoh.Config.from_file(str(DEPLOY / "zenoh" / "router-tls.example.json5"))
+    assert _no_nulls(json.loads(tls.get_json("access_control"))) == access_control(store.all())
+    assert json.loads(tls.get_json("listen/endpoints")) == ["tls/0.0.0.0:7447"]
+
+
+def test_the_plant_service_config_signs_in_as_a_client() -> None:
+    from fleet.service.config import load_service_config
+
+    config = load_service_config(DEPLOY / "service-plant.example.toml")
+    assert config.zenoh_config == Path("/var/lib/cobot-fleet/credentials/clients/service-fleet-service.json5")
+    assert is_client_config(DEPLOY / "zenoh" / "service-client.example.json5")
+    assert is_client_config(DEPLOY / "zenoh" / "unit-client.example.json5")
