@@ -8,6 +8,9 @@ would fail them.
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -17,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from e2e_helpers import free_endpoint, random_file
+from e2e_helpers import REPO, free_endpoint, random_file
 
 from fleet.agent.app import UnitAgent
 from fleet.agent.uploader import upload_file
@@ -27,7 +30,7 @@ from fleet.transport import keys
 from fleet.transport.access import CredentialStore, TlsFiles, open_router, unit_username
 from fleet.transport.chunks import plan_upload, put_reliable, read_chunk
 from fleet.transport.messages import JobProgress, ModelAck
-from fleet.transport.session import build_config, open_unit_session
+from fleet.transport.session import build_config, open_service_session, open_unit_session
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(120)]
 UNIT_A, UNIT_B, UNIT_C = "UR5-A001", "UR5-B002", "UR5-C003"
@@ -237,6 +240,37 @@ def test_unsigned_or_foreign_signed_offers_are_refused_and_the_model_stays(plant
     finally:
         agent.close()
         desk.close()
+
+
+def test_fleet_router_run_serves_what_the_station_provisioned(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.delenv("FLEET_ZENOH_ENDPOINT", raising=False)
+    endpoint, home = free_endpoint(), tmp_path / "home"
+    env = {**os.environ, "PYTHONPATH": str(REPO), "FLEET_HOME": str(home)}
+
+    def fleet(*args: str) -> None:
+        subprocess.run([sys.executable, "-m", "fleet.cli", *args], env=env, cwd=REPO, check=True, timeout=60,
+                       capture_output=True)
+
+    fleet("station", "provision", "--serial", UNIT_A, "--router", endpoint)
+    fleet("router", "provision-service", "--router", endpoint)
+    router = subprocess.Popen([sys.executable, "-m", "fleet.cli", "router", "run", "--listen", endpoint], env=env,
+                              cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert "ready" in (ready := router.stdout.readline()), ready  # type: ignore[union-attr]
+        store = CredentialStore(home / "credentials")
+        with open_service_session(None, store.client_config_path("service-fleet-service")) as service, \
+                Intake(service, tmp_path / "service"), \
+                open_unit_session(None, store.client_config_path(unit_username(UNIT_A))) as unit:
+            src = random_file(tmp_path / "free.parquet", 2 * CHUNK + 5, seed=3)
+            result = upload_file(unit, src, serial=UNIT_A, session_id="s1", robot_model="ur5", chunk_size=CHUNK,
+                                 timeout_s=30, query_timeout_s=1.0)
+        assert result.verdict.accepted, result.verdict
+        print(f"fleet router run: {ready.strip()}; {UNIT_A} upload {result.verdict.code}")
+    finally:
+        router.terminate()
+        code = router.wait(10)
+        router.stdout.close()  # type: ignore[union-attr]
+    assert code == 0, "SIGTERM closes the router's session and exits 0"
 
 
 def test_over_tls_units_sign_in_and_the_rules_hold(tmp_path: Path) -> None:
