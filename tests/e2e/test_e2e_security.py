@@ -23,7 +23,7 @@ import zenoh
 from e2e_helpers import REPO, free_endpoint, random_file
 
 from fleet.agent.app import UnitAgent
-from fleet.agent.uploader import upload_file
+from fleet.agent.uploader import Backoff, Uploader, upload_file
 from fleet.service.intake import Intake
 from fleet.service.offers import OfferDesk, build_offer
 from fleet.transport import keys
@@ -128,6 +128,30 @@ def test_a_unit_cannot_write_under_another_serials_key_space(plant: Plant, tmp_p
               f"{sum(a.ok is not None for a in answers)} status answers")
         assert (arrived, stored, intake.store.get(UNIT_B, "s1")) == ([], [], None)
         assert not any(a.ok is not None for a in answers)
+
+
+def test_a_router_restart_mid_upload_resumes_byte_identical(plant: Plant, tmp_path: Path) -> None:
+    """Applying a provision or a revocation restarts the router: uploads in flight must survive it."""
+    service = plant.session("service-fleet-service")
+    home = tmp_path / "service"
+    src = random_file(tmp_path / "free.parquet", 24 * CHUNK, seed=4)
+    manifest = plan_upload(src, serial=UNIT_A, session="s1", robot_model="ur5", chunk_size=CHUNK)
+    restarted: list[threading.Thread] = []
+
+    def on_event(kind: str, info: dict) -> None:
+        if kind == "chunk" and info["sent"] == 8 and not restarted:
+            restarted.append(threading.Thread(target=plant.restart_router))
+            restarted[0].start()
+
+    with Intake(service, home):
+        unit = plant.session(unit_username(UNIT_A))
+        result = Uploader(unit, src, manifest, query_timeout_s=1.0, backoff=Backoff(0.2, 1.0),
+                          on_event=on_event).run(timeout_s=60)
+    restarted[0].join(10)
+    print(f"router restarted after 8 of 24 chunks: {result.verdict.code}, {result.chunks_sent} sent, "
+          f"{result.chunks_resent} resent")
+    assert result.verdict.accepted
+    assert (home / "uploads" / UNIT_A / "s1" / "free.parquet").read_bytes() == src.read_bytes()
 
 
 def _acks_of(agent: UnitAgent, n: int, timeout_s: float = 10.0) -> list[ModelAck]:
