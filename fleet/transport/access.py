@@ -35,7 +35,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from fleet.transport import keys
 
-CREDENTIALS_VERSION = 1
+CREDENTIALS_VERSION: Literal[1] = 1
 PRINCIPALS_DIR, CLIENTS_DIR, ROUTER_DIR = "principals", "clients", "router"
 ROUTER_FILE, DICTIONARY_FILE = "router.json5", "dictionary.txt"
 _USERNAME = re.compile(r"^[A-Za-z0-9_.\-]+$")
