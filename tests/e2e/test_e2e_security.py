@@ -20,12 +20,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from e2e_helpers import REPO, free_endpoint, random_file
+from e2e_helpers import FLEET_SEED, REPO, ServiceProcess, free_endpoint, random_file, write_service_config
 
-from fleet.agent.app import UnitAgent
+from fleet.agent.app import TwinUnit, UnitAgent
 from fleet.agent.uploader import Backoff, Uploader, upload_file
 from fleet.service.intake import Intake
 from fleet.service.offers import OfferDesk, build_offer
+from fleet.station.run import StationRun, run_station
 from fleet.transport import keys
 from fleet.transport.access import CredentialStore, TlsFiles, open_router, unit_username
 from fleet.transport.chunks import plan_upload, put_reliable, read_chunk
@@ -295,6 +296,31 @@ def test_fleet_router_run_serves_what_the_station_provisioned(tmp_path: Path, mo
         code = router.wait(10)
         router.stdout.close()  # type: ignore[union-attr]
     assert code == 0, "SIGTERM closes the router's session and exits 0"
+
+
+@pytest.mark.timeout(400)
+def test_a_station_run_through_the_plant_router_installs_the_units_model(tiny_fleet, fleet_home,
+                                                                         tmp_path: Path) -> None:
+    """The whole flow (upload, job progress, offer, ack) fits the rules: service and unit sign in as clients."""
+    store, endpoint, serial = CredentialStore(tmp_path / "credentials"), free_endpoint(), "UR5-SEC-1"
+    store.provision_service("fleet-service", [endpoint])
+    unit = store.provision_unit(serial, [endpoint])
+    router = open_router(store, [endpoint])
+    config = write_service_config(tiny_fleet, fleet_home,
+                                  zenoh_config=str(store.client_config_path("service-fleet-service")))
+    service = ServiceProcess(fleet_home, endpoint, "--config", str(config))
+    try:
+        service.start()
+        run = StationRun(unit=TwinUnit(serial, fleet_seed=FLEET_SEED), home=fleet_home, minutes=1.5,
+                         verify_minutes=0.3, probe_minutes=0.3, endpoint=endpoint, job_timeout_s=300,
+                         zenoh_config=str(store.client_config_path(unit.username)))
+        verdict = run_station(run)
+    finally:
+        service.stop()
+        router.close()
+    print(f"station through the router: {verdict.outcome} {verdict.reasons}; timings {verdict.timings_s}")
+    assert verdict.model is not None and verdict.install is not None, verdict.reasons
+    assert (verdict.model.name, verdict.install.version) == (f"unit/{serial}", 1)
 
 
 def test_over_tls_units_sign_in_and_the_rules_hold(tmp_path: Path) -> None:
