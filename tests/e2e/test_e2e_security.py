@@ -17,10 +17,10 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 import pytest
 import zenoh
 from e2e_helpers import FLEET_SEED, REPO, ServiceProcess, free_endpoint, random_file, write_service_config
+from security_helpers import Models, make_certificates
 
 from fleet.agent.app import TwinUnit, UnitAgent
 from fleet.agent.uploader import Backoff, Uploader, upload_file
@@ -28,7 +28,7 @@ from fleet.service.intake import Intake
 from fleet.service.offers import OfferDesk, build_offer
 from fleet.station.run import StationRun, run_station
 from fleet.transport import keys
-from fleet.transport.access import CredentialStore, TlsFiles, open_router, unit_username
+from fleet.transport.access import CredentialStore, open_router, unit_username
 from fleet.transport.chunks import plan_upload, put_reliable, read_chunk
 from fleet.transport.messages import JobProgress, ModelAck
 from fleet.transport.session import build_config, open_service_session, open_unit_session
@@ -324,7 +324,7 @@ def test_a_station_run_through_the_plant_router_installs_the_units_model(tiny_fl
 
 
 def test_over_tls_units_sign_in_and_the_rules_hold(tmp_path: Path) -> None:
-    tls, stranger_ca = _certificates(tmp_path / "plant"), _certificates(tmp_path / "stranger").root_ca
+    tls, stranger_ca = make_certificates(tmp_path / "plant"), make_certificates(tmp_path / "stranger").root_ca
     endpoint = free_endpoint().replace("tcp/", "tls/")
     store = CredentialStore(tmp_path / "credentials")
     store.provision_service("fleet-service", [endpoint], tls.root_ca)
@@ -345,96 +345,6 @@ def test_over_tls_units_sign_in_and_the_rules_hold(tmp_path: Path) -> None:
         assert refused == 1
     finally:
         router.close()
-
-
-def _certificates(folder: Path) -> TlsFiles:
-    """A throw-away CA and a router certificate for 127.0.0.1 / localhost signed by it (PEM files)."""
-    import datetime
-    import ipaddress
-
-    from cryptography import x509
-    from cryptography.hazmat.primitives import hashes, serialization
-    from cryptography.hazmat.primitives.asymmetric import ec
-    from cryptography.x509.oid import NameOID
-
-    folder.mkdir(parents=True)
-    now = datetime.datetime.now(datetime.UTC)
-
-    def issue(subject: str, key, issuer: str, issuer_key, *, ca: bool) -> x509.Certificate:  # noqa: ANN001
-        builder = (x509.CertificateBuilder()
-                   .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, subject)]))
-                   .issuer_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, issuer)]))
-                   .public_key(key.public_key()).serial_number(x509.random_serial_number())
-                   .not_valid_before(now - datetime.timedelta(minutes=5))
-                   .not_valid_after(now + datetime.timedelta(days=1))
-                   .add_extension(x509.BasicConstraints(ca=ca, path_length=None), critical=True))
-        if not ca:
-            builder = builder.add_extension(x509.SubjectAlternativeName(
-                [x509.DNSName("localhost"), x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]), critical=False)
-        return builder.sign(issuer_key, hashes.SHA256())
-
-    ca_key, router_key = ec.generate_private_key(ec.SECP256R1()), ec.generate_private_key(ec.SECP256R1())
-    ca = issue("plant-ca", ca_key, "plant-ca", ca_key, ca=True)
-    files = TlsFiles(folder / "ca.pem", folder / "router.pem", folder / "router.key")
-    files.root_ca.write_bytes(ca.public_bytes(serialization.Encoding.PEM))
-    files.certificate.write_bytes(issue("router", router_key, "plant-ca", ca_key, ca=False)
-                                  .public_bytes(serialization.Encoding.PEM))
-    files.private_key.write_bytes(router_key.private_bytes(serialization.Encoding.PEM,
-                                                           serialization.PrivateFormat.PKCS8,
-                                                           serialization.NoEncryption()))
-    return files
-
-
-# --- signed unit models from a real registry, and from a registry this fleet does not trust ----------
-class Models:
-    """Unit models of A (v1, v2) and B (v1) signed by the fleet's registry; A's signed by a foreign one."""
-
-    def __init__(self, root: Path) -> None:
-        from registry.api import Registry
-
-        self.registry, self.foreign = Registry.open_home(root / "fleet"), Registry.open_home(root / "foreign")
-        self.registry.keygen(actor="test")
-        self.foreign.keygen(actor="test")
-        self.trusted = self.registry.keys.trusted_keys()
-        self._lock = threading.Lock()
-        self._made: dict[tuple[str, str, int], tuple[bytes, str]] = {}
-        self.root = root
-
-    def _publish(self, which: str, serial: str, version: int) -> tuple[bytes, str]:
-        with self._lock:
-            if (which, serial, version) not in self._made:
-                reg = self.registry if which == "fleet" else self.foreign
-                for v in range(1, version + 1):
-                    if (which, serial, v) not in self._made:
-                        artifact = _onnx(self.root, serial, 10 * v + (which == "foreign"))
-                        manifest = reg.publish(artifact, name=f"unit/{serial}", kind="unit", serial=serial,
-                                               actor="test")
-                        self._made[(which, serial, v)] = (artifact, manifest.model_dump_json())
-            return self._made[(which, serial, version)]
-
-    def offer(self, serial: str, version: int) -> tuple[bytes, str]:
-        """Artifact and signed manifest of version `version` of unit `serial`'s model."""
-        return self._publish("fleet", serial, version)
-
-    def foreign_offer(self, serial: str, version: int) -> tuple[bytes, str]:
-        """The same, signed by a key the units do not trust."""
-        return self._publish("foreign", serial, version)
-
-
-def _onnx(root: Path, serial: str, seed: int) -> bytes:
-    import torch
-
-    from pipelines.export import ScoringGraph, export_onnx
-
-    meta = {"model_version": "candidate", "threshold": "0.99", "cf_ms": "3",
-            "input_layout": "[batch, joint, step*feature]", "feature_version": "ver4",
-            "training_data_sha256": "[]", "detector": "mnn", "serial": serial}
-    torch.manual_seed(seed)
-    net = torch.nn.Sequential(torch.nn.Flatten(), torch.nn.Linear(120, 8), torch.nn.ReLU(), torch.nn.Linear(8, 2))
-    rng = np.random.default_rng(seed)
-    graph = ScoringGraph(net, rng.uniform(0.1, 2, (6, 20)), rng.uniform(-1, 1, (6, 20)))
-    windows = rng.normal(size=(64, 6, 20)).astype(np.float32)
-    return export_onnx(graph, meta, root / f"{serial}-{seed}.onnx", windows).read_bytes()
 
 
 @pytest.fixture(scope="module")
