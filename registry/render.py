@@ -22,8 +22,9 @@ from registry.policy import gate_state
 
 SHORT_SHA = 12
 PIPED_WIDTH = 120
-#: bidirectional-text controls that can make a line read differently from what it holds
-_BIDI = frozenset("\u202a\u202b\u202c\u202d\u202e\u2066\u2067\u2068\u2069")
+#: bidirectional-text controls that can make a line read differently from what it holds, and the Unicode
+#: line and paragraph separators, which a terminal (and rich) break a line at
+_BIDI = frozenset("\u202a\u202b\u202c\u202d\u202e\u2066\u2067\u2068\u2069\u2028\u2029")
 
 
 def console() -> Console:

@@ -304,14 +304,31 @@ class ArrowFsBlobStore(BlobStore):
     def delete(self, digest: str) -> None:
         """Remove a blob object (no error if already gone)."""
         if self.size(digest) is not None:
-            self.fs.delete_file(self.key_of(digest))
+            with self._reaching(f"delete blob {digest} from"):
+                self.fs.delete_file(self.key_of(digest))
+
+    @contextlib.contextmanager
+    def _reaching(self, doing: str) -> Iterator[None]:
+        """Turn a file-system failure (network, permissions, missing bucket) into a StorageError naming it."""
+        try:
+            yield
+        except FileNotFoundError:
+            raise
+        except OSError as exc:
+            raise StorageError(f"cannot {doing} the {self.description}: {exc}") from None
+
+    def _list(self, *parts: str, recursive: bool) -> list[pafs.FileInfo]:
+        import pyarrow.fs as pafs
+
+        selector = pafs.FileSelector(self._key(*parts), recursive=recursive, allow_not_found=True)
+        with self._reaching("list"):
+            return sorted(self.fs.get_file_info(selector), key=lambda i: i.path)
 
     def digests(self) -> Iterator[str]:
         """Yield the digest of every blob object."""
         import pyarrow.fs as pafs
 
-        selector = pafs.FileSelector(self._key("blobs", "sha256"), recursive=True, allow_not_found=True)
-        for info in sorted(self.fs.get_file_info(selector), key=lambda i: i.path):
+        for info in self._list("blobs", "sha256", recursive=True):
             if info.type == pafs.FileType.File and _HEX64.fullmatch(info.base_name):
                 yield info.base_name
 
@@ -319,12 +336,12 @@ class ArrowFsBlobStore(BlobStore):
         """Delete temporary objects older than `older_than_s` seconds (left by crashed writes)."""
         import pyarrow.fs as pafs
 
-        selector = pafs.FileSelector(self._key("tmp"), recursive=False, allow_not_found=True)
         cutoff = time.time() - older_than_s
         removed = 0
-        for info in self.fs.get_file_info(selector):
+        for info in self._list("tmp", recursive=False):
             if info.type == pafs.FileType.File and (info.mtime is None or info.mtime.timestamp() <= cutoff):
-                self.fs.delete_file(info.path)
+                with self._reaching("delete a temporary object from"):
+                    self.fs.delete_file(info.path)
                 removed += 1
         return removed
 

@@ -81,3 +81,16 @@ def transfer_data(tmp_path_factory) -> TransferData:
     baseline = root / "baseline"
     train_detector("mnn", "ver4", source + source_free, out_dir=baseline, **BASELINE_TRAINING, seed=0)
     return TransferData(baseline, source, pool, target, [read_recording(p) for p in target], source_free)
+
+
+@pytest.fixture(scope="session")
+def s3_server(tmp_path_factory):
+    """A moto S3 server on 127.0.0.1 (one per test session) with a bucket; skips when moto is missing."""
+    from s3_server import S3Server, skip_reason
+
+    reason = skip_reason()
+    if reason is not None:
+        pytest.skip(reason)
+    server = S3Server.start(tmp_path_factory.mktemp("s3"))
+    yield server
+    server.stop()

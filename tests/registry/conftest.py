@@ -21,6 +21,7 @@ if getattr(sys.modules.get("registry"), "__file__", "") is None:
 import onnx  # noqa: E402
 import onnx.helper as oh  # noqa: E402
 import pytest  # noqa: E402
+from blob_backends import BACKENDS, prepare_home  # noqa: E402
 
 from registry.api import Registry  # noqa: E402
 from registry.manifest import ManifestExtra, load_manifest_extra  # noqa: E402
@@ -98,10 +99,23 @@ def onnx_bytes() -> Callable[..., bytes]:
     return make_onnx
 
 
+@pytest.fixture(params=BACKENDS, ids=[f"{b}-blobs" for b in BACKENDS])
+def blob_backend(request: pytest.FixtureRequest) -> str:
+    """Which blob store the registry under test uses: `local` (the folder) or `s3` (a local moto server)."""
+    return str(request.param)
+
+
 @pytest.fixture
-def registry(tmp_path: Path) -> Iterator[Registry]:
-    """An empty registry with a signing key, in a temporary directory."""
-    reg = Registry(tmp_path / "home" / "registry")
+def registry_home(tmp_path: Path, blob_backend: str, request: pytest.FixtureRequest) -> Path:
+    """A fleet home (`tmp_path/home`) whose registry keeps its blobs on the backend under test."""
+    server = request.getfixturevalue("s3_server") if blob_backend == "s3" else None
+    return prepare_home(tmp_path / "home", blob_backend, server)
+
+
+@pytest.fixture
+def registry(registry_home: Path) -> Iterator[Registry]:
+    """An empty registry with a signing key, in a temporary directory, on each blob backend."""
+    reg = Registry(registry_home / "registry")
     reg.keygen(actor="test")
     yield reg
     reg.close()

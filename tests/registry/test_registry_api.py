@@ -11,13 +11,13 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from blob_backends import overwrite_blob
 
 from registry.api import Registry
 from registry.errors import AliasHistoryError, IntegrityError, ManifestError, NotFoundError, SigningKeyError
 from registry.home import resolve_home
 from registry.maintenance import verify_export
 from registry.manifest import ArtifactContract, ManifestExtra
-from registry.store import LocalBlobStore
 
 LAYOUT = "[batch, 6 joints, 5 steps x F features]"  # as tests/registry/conftest.py writes it
 Onnx = Callable[..., bytes]
@@ -32,10 +32,7 @@ def _sql(reg: Registry, statement: str, *params: object) -> None:
 
 
 def _tamper_blob(reg: Registry, digest: str, data: bytes) -> None:
-    assert isinstance(reg.store, LocalBlobStore)
-    path = reg.store.path_of(digest)
-    os.chmod(path, 0o644)
-    path.write_bytes(data)
+    overwrite_blob(reg.store, digest, data)
 
 
 def test_versions_are_monotonic_per_name_and_every_reference_form_resolves(registry: Registry,

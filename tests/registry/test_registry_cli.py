@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import pytest
+from blob_backends import overwrite_blob_in
 from typer.testing import CliRunner
 
 from registry.api import default_actor
@@ -35,8 +35,8 @@ class Cli:
 
 
 @pytest.fixture
-def cli(tmp_path: Path) -> Cli:
-    return Cli(tmp_path / "home")
+def cli(registry_home: Path) -> Cli:
+    return Cli(registry_home)
 
 
 def _files(tmp_path: Path, onnx_bytes: Onnx, training_extra: Callable[..., ManifestExtra]) -> dict[str, Path]:
@@ -113,9 +113,7 @@ def test_a_tampered_blob_fails_verify_with_exit_code_3(cli: Cli, tmp_path: Path,
     cli("keygen")
     published = cli.json("publish", str(tmp_path / "m.onnx"), "--name", "mnn-ur5", "--kind", "baseline")
     digest = published["artifact"]["sha256"]
-    blob = cli.home / "registry" / "blobs" / "sha256" / digest[:2] / digest
-    os.chmod(blob, 0o644)
-    blob.write_bytes(b"not the model")
+    overwrite_blob_in(cli.home, digest, b"not the model")
     report = cli.json("verify", code=EXIT_VERIFY_FAILED)
     assert report["ok"] is False
     assert [(p["ref"], p["what"]) for p in report["problems"]] == [("mnn-ur5:1", "blob")]

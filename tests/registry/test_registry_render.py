@@ -50,6 +50,7 @@ def test_show_keeps_the_bracketed_input_layout(registry: Registry, onnx_bytes: O
 
 def test_control_characters_are_escaped_not_sent_to_the_terminal() -> None:
     assert printable("a\x1b[31mred\x07\n\u202eevil") == "a\\x1b[31mred\\x07\\x0a\\u202eevil"
+    assert printable("one\u2028two\u2029three") == "one\\u2028two\\u2029three"
 
 
 _seeds = itertools.count(100)

@@ -10,12 +10,14 @@ from typing import Any
 
 import onnx
 import pytest
+from blob_backends import overwrite_blob_in
 from typer.testing import CliRunner
 
 from registry.api import Registry
 from registry.cli import EXIT_ERROR, EXIT_VERIFY_FAILED, registry_app
 from registry.errors import ArtifactError, DuplicateArtifactError, InvalidReferenceError, PolicyError
 from registry.manifest import ManifestExtra, load_manifest_extra
+from registry.store import LocalBlobStore
 
 Onnx = Callable[..., bytes]
 Extra = Callable[..., ManifestExtra]
@@ -39,8 +41,8 @@ class Cli:
 
 
 @pytest.fixture
-def cli(tmp_path: Path) -> Cli:
-    made = Cli(tmp_path / "home")
+def cli(registry_home: Path) -> Cli:
+    made = Cli(registry_home)
     made("keygen", "--actor", "qe")
     return made
 
@@ -207,9 +209,7 @@ def test_verify_name_checks_every_version_and_takes_several_names(cli: Cli, tmp_
     cli("publish", _write(tmp_path, "b.onnx", onnx_bytes(9)), "--name", "mnn-ur5", "--kind", "baseline")
     assert cli.json("verify", "unit/SN1", "mnn-ur5")["checked"] == 4
     digest = published[0]["artifact"]["sha256"]
-    blob = cli.home / "registry" / "blobs" / "sha256" / digest[:2] / digest
-    blob.chmod(0o644)
-    blob.write_bytes(b"flipped")
+    overwrite_blob_in(cli.home, digest, b"flipped")
     report = cli.json("verify", "unit/SN1", code=EXIT_VERIFY_FAILED)
     assert report["checked"] == 3 and [(p["ref"], p["what"]) for p in report["problems"]] == [("unit/SN1:1", "blob")]
     assert cli.json("verify", "unit/SN1:3")["ok"] is True
@@ -260,7 +260,8 @@ def test_gc_dry_run_removes_nothing_and_says_so_and_gc_leaves_no_empty_folders(r
     assert dry.exit_code == 0 and "removed" not in dry.stdout.replace("nothing was removed", "")
     assert "would remove 1 unreferenced blob(s)" in dry.stdout
     shard = registry.root / "blobs" / "sha256" / orphan.sha256[:2]
-    assert shard.is_dir()
+    assert shard.is_dir() == isinstance(registry.store, LocalBlobStore)
+    assert registry.store.size(orphan.sha256) == orphan.size
     done = CliRunner().invoke(registry_app, ["gc", "--home", str(home)])
     assert done.exit_code == 0 and "gc removed 1 unreferenced blob(s)" in done.stdout
-    assert not shard.exists()
+    assert not shard.exists() and registry.store.size(orphan.sha256) is None
