@@ -43,10 +43,12 @@ class UploadChecks:
     """The intake's hooks for one service config: unit known, content valid, health, job queued."""
 
     def __init__(self, config: Any, home: Path) -> None:
+        from fleet.service.storage import open_upload_store
         from pipelines.acceptance.gates import load_gates
         from pipelines.data.validation import min_free_motion_s
 
         self.config, self.home = config, home
+        self.uploads = open_upload_store(config.storage.uploads, service_root(home))
         gates = load_gates(config.gates)
         self.min_s = min_free_motion_s(gates.evidence.min_free_motion_minutes, config.job.holdout_minutes,
                                        config.job.min_train_minutes)
@@ -86,10 +88,14 @@ class UploadChecks:
             store.close()
 
     def accept(self, upload: AcceptedUpload) -> dict[str, Any]:
-        """Assess the unit's health against the fleet, queue its fine-tune job; return the verdict's extras."""
+        """Assess the unit's health against the fleet, put the recording into the object store (when the
+        service has one), queue its fine-tune job; return the verdict's extras."""
         from fleet.service.jobs import JobQueue
+        from fleet.service.storage import store_upload
 
         health = self.health(upload.path, upload.sha256)
+        if self.uploads is not None:
+            store_upload(self.uploads, upload.path, upload.sha256)
         jobs = JobQueue(self.config.db_path(), lease_s=self.config.lease_s)
         try:
             job_id = jobs.submit(upload.manifest.serial, upload.path, upload.sha256)

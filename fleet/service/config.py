@@ -14,6 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from pipelines.data.recording import Recording
 from pipelines.data.validation import UploadRejection, ValidationSettings, validate_upload
 from pipelines.typed_files import first_error, read_toml
+from registry.config import BlobsConfig, parse_blobs_uri
 from registry.home import resolve_home
 
 SERVICE_CONFIG_VERSION = 1
@@ -41,6 +42,21 @@ class JobParameters(BaseModel):
     seed: int = 0
 
 
+class StorageConfig(BaseModel):
+    """Where accepted uploads are kept for their jobs (the registry's blobs are named by the registry's own
+    config.toml or FLEET_REGISTRY_BLOBS); see fleet.service.storage."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    uploads: BlobsConfig | None = Field(
+        None, description="object store for accepted uploads: 's3://BUCKET/PREFIX?endpoint_override=HOST:PORT"
+                          "&scheme=http', or a [storage.uploads] table; None: jobs read the service folder")
+
+    @field_validator("uploads", mode="before")
+    @classmethod
+    def _from_uri(cls, value: object) -> object:
+        return parse_blobs_uri(value, what="storage.uploads") if isinstance(value, str) else value
+
+
 class ServiceConfig(BaseModel):
     """One fleet service: state root, the baseline and source collisions it fine-tunes from, gates, pool."""
 
@@ -60,6 +76,7 @@ class ServiceConfig(BaseModel):
     publish_alias: str = Field("candidate", description="alias set on a published unit model")
     zenoh_config: Path | None = Field(None, description="Zenoh session config (JSON5); None: loopback peer")
     job: JobParameters = Field(default_factory=JobParameters)
+    storage: StorageConfig = Field(default_factory=StorageConfig)
     validation: ValidationSettings = Field(default_factory=ValidationSettings)
 
     @field_validator("schema_version")

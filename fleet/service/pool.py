@@ -60,7 +60,7 @@ def _run_in_child(job_json: str, config_json: str, worker: str) -> JobOutcome:
         return run_job(job, home=config.resolved_home(), baseline_ref=config.baseline_ref,
                        source_collisions=config.source_collisions, gates=config.gates, progress=progress,
                        baseline_dir=config.baseline_dir, params=config.job, queue=jobs, worker=worker,
-                       actor=config.name, alias=config.publish_alias)
+                       actor=config.name, alias=config.publish_alias, uploads=config.storage.uploads)
     finally:
         jobs.close()
 

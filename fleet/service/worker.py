@@ -19,6 +19,7 @@ from pydantic import BaseModel, Field
 
 from fleet.service.config import JobParameters
 from fleet.service.jobs import Job, JobQueue, JobQueueError, JobState
+from registry.config import BlobsConfig
 
 PROGRESS_SCHEMA_VERSION = 1
 
@@ -113,15 +114,18 @@ class _Heartbeat:
 def run_job(job: Job, *, home: Path, baseline_ref: str, source_collisions: list[Path], gates: Path | None,
             progress: ProgressCallback | None = None, baseline_dir: Path, params: JobParameters | None = None,
             queue: JobQueue | None = None, worker: str | None = None, actor: str = "fleet-service",
-            alias: str = "candidate") -> JobOutcome:
+            alias: str = "candidate", uploads: BlobsConfig | None = None) -> JobOutcome:
     """Run one claimed job to its end state: fine-tune, gate, publish if accepted; return the outcome.
 
     With `queue` and `worker` the job is moved running → gated → published | rejected (or failed)
-    in the queue, heartbeating its lease meanwhile; without, the caller records the outcome.
+    in the queue, heartbeating its lease meanwhile; without, the caller records the outcome. With
+    `uploads` (the service's `storage.uploads`) the upload is copied from that object store into the
+    job folder first, by its sha256, so the job needs no access to the service's disk.
     """
     say = _Reporter(job.job_id, progress)
     out = job_dir(home, job.job_id)
     try:
+        job = _with_staged_upload(job, out, home, uploads)
         spec = build_spec(job, home=home, baseline_dir=baseline_dir, source_collisions=source_collisions,
                           gates=gates, params=params or JobParameters())
         say("running", "finetune", 0.05, f"fine-tuning {job.serial} from {baseline_ref}")
@@ -143,6 +147,17 @@ def run_job(job: Job, *, home: Path, baseline_ref: str, source_collisions: list[
     _finish(queue, worker, outcome)
     say(outcome.state, "done", 1.0, outcome.summary)
     return outcome
+
+
+def _with_staged_upload(job: Job, out: Path, home: Path, uploads: BlobsConfig | None) -> Job:
+    """The job reading its own copy of the upload from the object store (unchanged without one)."""
+    from fleet.service.storage import open_upload_store, stage_upload, staged_path
+
+    store = open_upload_store(uploads, home / "service")
+    if store is None:
+        return job
+    staged = stage_upload(store, job.upload_sha256, staged_path(out, job.upload_path.name))
+    return job.model_copy(update={"upload_path": staged})
 
 
 class _Reporter:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import hashlib
 import io
 import os
+import re
+import socket
 import stat
 from collections.abc import Callable
 from pathlib import Path
@@ -13,7 +15,17 @@ import pyarrow.fs as pafs
 import pytest
 
 from registry.api import Registry
-from registry.config import ArrowBlobsConfig, RegistryConfig, S3BlobsConfig, load_config, open_blob_store
+from registry.config import (
+    BLOBS_ENV,
+    ArrowBlobsConfig,
+    LocalBlobsConfig,
+    RegistryConfig,
+    S3BlobsConfig,
+    load_config,
+    open_blob_store,
+    open_blobs,
+    parse_blobs_uri,
+)
 from registry.errors import ConfigError, IntegrityError, StorageError
 from registry.store import ArrowFsBlobStore, BlobStore, LocalBlobStore
 
@@ -30,11 +42,14 @@ def _arrow_local(tmp_path: Path) -> BlobStore:
     return ArrowFsBlobStore(pafs.LocalFileSystem(), str(tmp_path / "arrow"))
 
 
-BACKENDS = [_local, _arrow_memory, _arrow_local]
+BACKENDS = [_local, _arrow_memory, _arrow_local, "s3"]
 
 
-@pytest.fixture(params=BACKENDS, ids=["local", "arrow-memory", "arrow-localfs"])
+@pytest.fixture(params=BACKENDS, ids=["local", "arrow-memory", "arrow-localfs", "s3-moto"])
 def store(request: pytest.FixtureRequest, tmp_path: Path) -> BlobStore:
+    if request.param == "s3":
+        server = request.getfixturevalue("s3_server")
+        return open_blobs(parse_blobs_uri(server.uri(server.fresh_prefix("store"))), tmp_path)
     factory: Callable[[Path], BlobStore] = request.param
     return factory(tmp_path)
 
@@ -174,3 +189,88 @@ def test_registry_runs_on_the_in_memory_arrow_store(tmp_path: Path,
         assert reg.verify().ok
         assert not (tmp_path / "reg" / "blobs").exists()
         assert memory.size(manifest.artifact.sha256) == manifest.artifact.size
+
+
+def test_an_s3_uri_names_bucket_prefix_endpoint_and_credentials(tmp_path: Path) -> None:
+    uri = (f"s3://cobot-models/plant/registry?endpoint_override=minio.plant.local:9000&scheme=http"
+           f"&region=eu-central-1&credentials_file={tmp_path / 'creds.toml'}")
+    assert parse_blobs_uri(uri) == S3BlobsConfig(type="s3", bucket="cobot-models", prefix="plant/registry",
+                                                 endpoint_override="minio.plant.local:9000", scheme="http",
+                                                 region="eu-central-1", credentials_file=tmp_path / "creds.toml")
+    assert parse_blobs_uri("/mnt/nas/blobs") == LocalBlobsConfig(root=Path("/mnt/nas/blobs"))
+    assert parse_blobs_uri("file:///mnt/nas") == ArrowBlobsConfig(type="arrow", uri="file:///mnt/nas")
+
+
+@pytest.mark.parametrize("uri, fragment", [
+    ("s3://bucket/p?endpoint=x:1", "unknown option(s) endpoint"),
+    ("s3://bucket/p?scheme=ftp", "scheme: Input should be 'https' or 'http'"),
+    ("s3:///p", "bucket: String should have at least 1 character"),
+    ("s3://bucket?connect_timeout_s=-1", "connect_timeout_s: Input should be greater than 0"),
+])
+def test_a_bad_s3_uri_is_refused_with_reason(uri: str, fragment: str) -> None:
+    with pytest.raises(ConfigError, match=re.escape(fragment)):
+        parse_blobs_uri(uri)
+
+
+def test_the_environment_names_the_blob_store_over_the_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    (tmp_path / "config.toml").write_text('schema_version = 1\n[blobs]\ntype = "local"\n')
+    monkeypatch.setenv(BLOBS_ENV, "s3://cobot-models/registry?endpoint_override=127.0.0.1:9&scheme=http")
+    config = load_config(tmp_path)
+    assert config.blobs == S3BlobsConfig(type="s3", bucket="cobot-models", prefix="registry",
+                                         endpoint_override="127.0.0.1:9", scheme="http")
+    monkeypatch.setenv(BLOBS_ENV, " ")
+    assert load_config(tmp_path).blobs == LocalBlobsConfig()
+    monkeypatch.setenv(BLOBS_ENV, "s3://b/p?colour=red")
+    with pytest.raises(ConfigError, match=f"{BLOBS_ENV}: unknown option"):
+        load_config(tmp_path)
+
+
+def test_credentials_readable_by_others_are_refused(tmp_path: Path) -> None:
+    creds = tmp_path / "s3.toml"
+    creds.write_text('access_key = "unit"\nsecret_key = "secret"\n')
+    creds.chmod(0o644)
+    blobs = S3BlobsConfig(type="s3", bucket="b", endpoint_override="127.0.0.1:9", scheme="http",
+                          credentials_file=creds)
+    with pytest.raises(ConfigError, match=r"readable by others \(mode 644\): run `chmod 600"):
+        open_blobs(blobs, tmp_path)
+    creds.chmod(0o600)
+    creds.write_text('access_key = "unit"\n')
+    with pytest.raises(ConfigError, match="secret_key: Field required"):
+        open_blobs(blobs, tmp_path)
+    with pytest.raises(ConfigError, match="No such file"):
+        open_blobs(blobs.model_copy(update={"credentials_file": tmp_path / "none.toml"}), tmp_path)
+
+
+def test_an_unreachable_object_store_is_a_storage_error_naming_it(tmp_path: Path) -> None:
+    with socket.socket() as sock:  # a port that was free a moment ago: nothing listens there
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    creds = tmp_path / "s3.toml"
+    creds.write_text('access_key = "unit"\nsecret_key = "secret"\n')
+    creds.chmod(0o600)
+    store = open_blobs(parse_blobs_uri(f"s3://cobot-models/reg?endpoint_override=127.0.0.1:{port}&scheme=http"
+                                       f"&region=us-east-1&connect_timeout_s=1&request_timeout_s=2"
+                                       f"&credentials_file={creds}"), tmp_path)
+    with pytest.raises(StorageError, match="cannot reach the s3 blob store cobot-models/reg"):
+        store.size("a" * 64)
+    with pytest.raises(StorageError, match="cannot write a blob to the s3 blob store cobot-models/reg"):
+        store.put_bytes(b"model")
+
+
+def test_a_missing_bucket_is_named(s3_server, tmp_path: Path) -> None:
+    uri = s3_server.uri("reg").replace(f"s3://{s3_server.bucket}/", "s3://no-such-bucket/")
+    store = open_blobs(parse_blobs_uri(uri), tmp_path)
+    with pytest.raises(StorageError, match="Bucket 'no-such-bucket' not found"):
+        store.put_bytes(b"model")
+
+
+def test_s3_blobs_are_plain_objects_under_their_digest(s3_server, tmp_path: Path) -> None:
+    prefix = s3_server.fresh_prefix("layout")
+    store = open_blobs(parse_blobs_uri(s3_server.uri(prefix)), tmp_path)
+    info = store.put_bytes(b"abc")
+    fs = s3_server.filesystem()
+    key = f"{s3_server.bucket}/{prefix}/blobs/sha256/{info.sha256[:2]}/{info.sha256}"
+    with fs.open_input_stream(key) as stream:
+        assert stream.read() == b"abc"
+    temps = fs.get_file_info(pafs.FileSelector(f"{s3_server.bucket}/{prefix}/tmp", allow_not_found=True))
+    assert [t.path for t in temps if t.type == pafs.FileType.File] == []

@@ -52,13 +52,23 @@ def tiny_fleet(tmp_path_factory) -> TinyFleet:
 @pytest.fixture
 def fleet_home(tiny_fleet: TinyFleet, tmp_path: Path) -> Path:
     """A FLEET_HOME whose registry has a signing key and the tiny baseline as mnn-ur5@production."""
+    return make_fleet_home(tiny_fleet, tmp_path / "home")
+
+
+@pytest.fixture
+def fleet_home_at(tiny_fleet: TinyFleet):
+    """Factory: fleet_home_at(home) gives that home's registry a key and the tiny baseline (see fleet_home)."""
+    return lambda home: make_fleet_home(tiny_fleet, home)
+
+
+def make_fleet_home(tiny_fleet: TinyFleet, home: Path) -> Path:
+    """Give `home`'s registry (on whatever blob store its config.toml names) a key and the tiny baseline."""
     from fleet.publish import publish_baseline
     from pipelines.data.recording import read_recording
     from pipelines.export import export_detector
     from pipelines.models import load_detector
     from registry.api import Registry
 
-    home = tmp_path / "home"
     onnx = tiny_fleet.root / "baseline.onnx"
     if not onnx.exists():
         export_detector(load_detector(tiny_fleet.baseline_dir), onnx, [read_recording(tiny_fleet.upload)],
