@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import hashlib
-import os
 import signal
 import subprocess
 import sys
@@ -62,15 +61,15 @@ import os, signal, sys
 from pathlib import Path
 import registry.db as db
 from registry.api import Registry
-from registry.store import LocalBlobStore
+from registry.store import ArrowFsBlobStore, LocalBlobStore
 root, point = Path(sys.argv[1]), sys.argv[2]
 
 def die():
     sys.stdout.flush()
     os.kill(os.getpid(), signal.SIGKILL)
 
-if point == "mid_blob_write":  # the temp file is complete, the rename never happens
-    LocalBlobStore._publish_temp = lambda self, temp, digest: die()
+if point == "mid_blob_write":  # the temp file (or object) is complete, the rename (or copy) never happens
+    LocalBlobStore._publish_temp = ArrowFsBlobStore._publish_temp = lambda self, temp, digest: die()
 elif point == "after_blob_write":  # blob in place, the metadata transaction has just begun
     db.next_version = lambda conn, name: die()
 elif point == "before_commit":  # model row inserted inside the transaction, COMMIT never runs
@@ -94,8 +93,8 @@ def _spawn(code: str, *args: str) -> subprocess.Popen[str]:
                             stderr=subprocess.PIPE, text=True, cwd=REPO)
 
 
-def test_two_processes_publishing_at_once_get_distinct_versions(tmp_path: Path) -> None:
-    root, go, count = tmp_path / "reg", tmp_path / "go", 8
+def test_two_processes_publishing_at_once_get_distinct_versions(registry_home: Path, tmp_path: Path) -> None:
+    root, go, count = registry_home / "registry", tmp_path / "go", 8
     with Registry(root) as reg:
         reg.keygen(actor="setup")
     workers = [_spawn(PUBLISHER, str(root), str(go), tag, str(count)) for tag in ("station-a", "station-b")]
@@ -119,8 +118,8 @@ def test_two_processes_publishing_at_once_get_distinct_versions(tmp_path: Path) 
 
 
 @pytest.mark.parametrize("point", ["mid_blob_write", "after_blob_write", "before_commit"])
-def test_a_publisher_killed_mid_publish_leaves_nothing_half_visible(tmp_path: Path, point: str) -> None:
-    root = tmp_path / "reg"
+def test_a_publisher_killed_mid_publish_leaves_nothing_half_visible(registry_home: Path, point: str) -> None:
+    root = registry_home / "registry"
     with Registry(root) as reg:
         reg.keygen(actor="setup")
     crasher = _spawn(CRASHER, str(root), point)
@@ -141,5 +140,5 @@ def test_a_publisher_killed_mid_publish_leaves_nothing_half_visible(tmp_path: Pa
         gc = collect_garbage(reg, dry_run=False, actor="qe", temp_older_than_s=0)
         assert gc.removed == orphans
         assert gc.temp_removed == (1 if point == "mid_blob_write" else 0)
-        assert list(reg.store.digests()) == [] and os.listdir(root / "tmp") == []
+        assert list(reg.store.digests()) == [] and reg.store.remove_stale_temp(older_than_s=0) == 0
         assert reg.publish(make_onnx("the retry"), name="mnn-ur5", kind="baseline").version == 1

@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import hashlib
 import io
+import json
 import os
 import re
 import socket
 import stat
+import subprocess
+import sys
 from collections.abc import Callable
 from pathlib import Path
 
@@ -28,6 +31,8 @@ from registry.config import (
 )
 from registry.errors import ConfigError, IntegrityError, StorageError
 from registry.store import ArrowFsBlobStore, BlobStore, LocalBlobStore
+
+REPO = Path(__file__).resolve().parents[2]
 
 
 def _local(tmp_path: Path) -> BlobStore:
@@ -274,3 +279,29 @@ def test_s3_blobs_are_plain_objects_under_their_digest(s3_server, tmp_path: Path
         assert stream.read() == b"abc"
     temps = fs.get_file_info(pafs.FileSelector(f"{s3_server.bucket}/{prefix}/tmp", allow_not_found=True))
     assert [t.path for t in temps if t.type == pafs.FileType.File] == []
+
+
+def test_fleet_registry_commands_in_separate_processes_share_a_bucket_named_by_the_environment(
+        s3_server, tmp_path: Path, onnx_bytes: Callable[[int], bytes]) -> None:
+    prefix = s3_server.fresh_prefix("cli")
+    env = {**os.environ, "PYTHONPATH": str(REPO), BLOBS_ENV: s3_server.uri(prefix), "COLUMNS": "200"}
+    env.pop("FLEET_HOME", None)
+    home = str(tmp_path / "home")
+    (tmp_path / "m.onnx").write_bytes(onnx_bytes(3))
+
+    def fleet(*args: str) -> str:
+        done = subprocess.run([sys.executable, "-m", "fleet.cli", "registry", *args, "--home", home], env=env,
+                              capture_output=True, text=True, timeout=120, check=False)
+        assert done.returncode == 0, f"{args}: exit {done.returncode}\n{done.stdout}\n{done.stderr}"
+        return done.stdout
+
+    fleet("keygen")
+    digest = json.loads(fleet("publish", str(tmp_path / "m.onnx"), "--name", "mnn-ur5", "--kind", "baseline",
+                              "--json"))["artifact"]["sha256"]
+    assert json.loads(fleet("verify", "--json"))["ok"] is True
+    exported = json.loads(fleet("export", "mnn-ur5:1", str(tmp_path / "out"), "--json"))
+    assert Path(exported["artifact"]).read_bytes() == onnx_bytes(3)
+    key = f"{s3_server.bucket}/{prefix}/blobs/sha256/{digest[:2]}/{digest}"
+    with s3_server.filesystem().open_input_stream(key) as stream:
+        assert stream.read() == onnx_bytes(3)
+    assert not (tmp_path / "home" / "registry" / "blobs").exists()
