@@ -141,3 +141,63 @@ def transfer(
             return
         md, js = run_transfer(part, settings, log)
     console.print(f"wrote [bold]{md}[/] and [bold]{js}[/]")
+
+
+def sim_to_real_command_line(seeds: list[int], out: Path, fleet_config: Path, matched_config: Path | None,
+                             baseline_epochs: int | None, finetune_epochs: int, collision_ratio: float) -> str:
+    """Return the canonical `fleet experiment sim-to-real` command line (recorded in its page)."""
+    words = ["fleet experiment sim-to-real --seeds", *map(str, seeds), f"--out {out}"]
+    words += [f"--fleet-config {fleet_config}"] if fleet_config != SIM_TO_REAL_FLEET else []
+    words += [f"--matched-config {matched_config}"] if matched_config else []
+    words += [f"--baseline-epochs {baseline_epochs}"] if baseline_epochs is not None else []
+    words += [f"--finetune-epochs {finetune_epochs}"] if finetune_epochs != 20 else []
+    words += [f"--collision-ratio {collision_ratio:g}"] if collision_ratio != 0.025 else []
+    return " ".join(words)
+
+
+SIM_TO_REAL_FLEET = Path("pipelines/sim/fleets/sim_to_real.toml")
+
+
+@experiment_app.command("sim-to-real")
+def sim_to_real(
+    seeds: list[int] = typer.Option([1, 2, 3], "--seeds", help="networks per recipe (repeat: --seeds 1 --seeds 2)"),
+    out: Path = typer.Option(Path("runs/sim_to_real/real_transfer.md"), "--out",
+                             help="Markdown page (the JSON goes beside it; the committed one: docs/real_transfer.md)"),
+    work: Path = typer.Option(Path("runs/sim_to_real"), "--work", help="cache of recordings, models and scores"),
+    shared: Path | None = typer.Option(None, "--shared", help="shared folder with the real logs (default: the twin's)"),
+    fleet_config: Path = typer.Option(SIM_TO_REAL_FLEET, "--fleet-config", help="twin source fleet (TOML)"),
+    matched_config: Path | None = typer.Option(None, "--matched-config",
+                                               help="a second twin fleet (e.g. residual-matched) for extra rows"),
+    baseline_epochs: int | None = typer.Option(None, "--baseline-epochs",
+                                               help="epochs of the baselines and the real model (default: fleet train's)"),
+    finetune_epochs: int = typer.Option(20, "--finetune-epochs", help="fine-tuning epochs (the job's default)"),
+    collision_ratio: float = typer.Option(0.025, "--collision-ratio", help="r_col of the fine-tuning mixture"),
+    threads: int = typer.Option(1, "--threads", help="torch threads"),
+    workers: int = typer.Option(1, "--workers", help="processes simulating the twin"),
+    render_only: bool = typer.Option(False, "--render-only", help="only re-render the page from its JSON"),
+) -> None:
+    """The real M0609 as a new unit: twin baseline, fine-tuned on real free motion, vs real-trained."""
+    from pipelines.experiments.real_logs import RealLogsMissing
+    from pipelines.experiments.sim_to_real import SimToRealError, SimToRealSettings, rerender, run_sim_to_real
+    from pipelines.sim.runner import shared_folder
+    from pipelines.train.mixture import MixtureError
+
+    console = Console()
+    started = time.perf_counter()
+
+    def log(message: str) -> None:
+        console.print(f"[dim]{time.perf_counter() - started:7.1f} s[/] {message}", highlight=False)
+
+    command = sim_to_real_command_line(seeds, out, fleet_config, matched_config, baseline_epochs, finetune_epochs,
+                                       collision_ratio)
+    settings = SimToRealSettings(shared=shared or shared_folder(), out=out, work=work, fleet_config=fleet_config,
+                                 matched_config=matched_config, seeds=tuple(seeds), baseline_epochs=baseline_epochs,
+                                 finetune_epochs=finetune_epochs, collision_ratio=collision_ratio, threads=threads,
+                                 workers=workers, command=command)
+    with user_errors(SimToRealError, RealLogsMissing, MixtureError, ExperimentTrainingError, RecordingError,
+                     DetectorError, SimConfigError):
+        if render_only:
+            console.print(f"wrote [bold]{rerender(out)}[/]")
+            return
+        md, js = run_sim_to_real(settings, log)
+    console.print(f"wrote [bold]{md}[/] and [bold]{js}[/]")

@@ -1,0 +1,306 @@
+"""The real Doosan M0609 as a new unit of the product (sim-to-real transfer; issue 22 item 4).
+
+The product's promise (DESIGN §1): a baseline trained on a few source units, fine-tuned with a new
+unit's free motion only, mixed with source collisions at r_col, detects on that unit. Here the
+sources are twin M0609 units (pipelines/sim/fleets/sim_to_real.toml, the real logs' 5 kg tool,
+resampled to the real arm's 100 Hz) and the new unit is the real arm. Per seed:
+
+- ``direct``: the twin baseline (MNN, Ver 4, `fleet train`'s default schedule) applied as it is;
+- ``finetuned``: the baseline fine-tuned (the job's defaults, pipelines.train.FINETUNE_DEFAULTS) on
+  the real arm's free motion (pipelines.experiments.sim_to_real_data.real_free_motion) mixed with
+  the twin sources' collision windows at r_col (2.5 %, the paper's best);
+- ``real``: an MNN trained the same way on the real collisions (the real train split);
+
+each scored on the real validation collisions (tool5kg_log7 … 9; pipelines.experiments.sim_to_real_results
+says how). With a second, residual-matched twin fleet (`matched_config`) the direct and fine-tuned
+rows are repeated on it. Models, scores and recordings are cached in the work folder under content
+hashes; the result is `<out>.json` beside the rendered `<out>` (Markdown).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import json
+import os
+import shutil
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pipelines.atomic import write_text_atomic
+from pipelines.data.recording import Recording, read_recording
+from pipelines.experiments.real_logs import DEFAULT_MAP, _cache_name, import_split, real_logs
+from pipelines.experiments.runner import git_commit
+from pipelines.experiments.sim_to_real_data import (
+    FREE_AFTER_S,
+    FREE_BEFORE_S,
+    MIN_FREE_S,
+    TwinSource,
+    fitted_residual_std,
+    free_motion_parts,
+    real_free_motion,
+    twin_sources,
+)
+from pipelines.experiments.sim_to_real_render import render_sim_to_real
+from pipelines.experiments.sim_to_real_results import (
+    ResidualRow,
+    Row,
+    SimToRealProvenance,
+    SimToRealResult,
+    evaluate_real,
+)
+from pipelines.experiments.spec import ModelSpec
+from pipelines.experiments.training import TrainJob, run_train_job
+from pipelines.experiments.transfer_runs import model_key as _model_key
+from pipelines.models.base import DETECTOR_FILE, load_detector
+from pipelines.models.neural import NeuralDetector
+from pipelines.sim.fleet import load_fleet_config
+
+__all__ = ["SimToRealError", "SimToRealSettings", "rerender", "run_sim_to_real"]
+
+COLLISION = "collision_session"
+FREE = "free_motion"
+Log = Callable[[str], None]
+
+
+class SimToRealError(ValueError):
+    """A sim-to-real request that cannot run (no seeds, bad ratio or epochs, unreadable result)."""
+
+
+@dataclass(frozen=True)
+class SimToRealSettings:
+    """Where the data is, how to train and fine-tune, where to write, and the command line to record."""
+
+    shared: Path
+    out: Path
+    work: Path
+    fleet_config: Path
+    matched_config: Path | None = None
+    seeds: tuple[int, ...] = (1, 2, 3)
+    baseline_epochs: int | None = None
+    finetune_epochs: int = 20
+    collision_ratio: float = 0.025
+    threads: int = 1
+    workers: int = 1
+    command: str = ""
+    budget_per_hour: float = 30.0
+    options: dict[str, Any] = field(default_factory=dict)
+
+    def check(self) -> None:
+        """Raise SimToRealError for no seeds, epochs < 1, r_col outside (0, 1) or threads < 1."""
+        if not self.seeds:
+            raise SimToRealError("give at least one seed (--seeds 1 2 3)")
+        if self.baseline_epochs is not None and self.baseline_epochs < 1 or self.finetune_epochs < 1:
+            raise SimToRealError("epochs must be >= 1")
+        if not 0 < self.collision_ratio < 1:
+            raise SimToRealError(f"--collision-ratio must lie in (0, 1), got {self.collision_ratio}")
+        if self.threads < 1 or self.workers < 1:
+            raise SimToRealError("--threads and --workers must be >= 1")
+
+
+def _digest(payload: Any) -> str:
+    return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+class _Scores:
+    """Per-sample probabilities of a model on named recordings, cached as .npy under work/scores."""
+
+    def __init__(self, work: Path) -> None:
+        self.root = Path(work) / "scores"
+
+    def get(self, model_dir: Path, named: Sequence[tuple[str, Recording]]) -> list[np.ndarray]:
+        """Return the model's probability per recording, scoring only what is not cached."""
+        folder = self.root / _model_key(model_dir)
+        detector, out = None, []
+        for name, recording in named:
+            path = folder / f"{name}.npy"
+            if not path.is_file():
+                detector = detector or load_detector(model_dir)
+                folder.mkdir(parents=True, exist_ok=True)
+                tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+                with tmp.open("wb") as fh:
+                    np.save(fh, np.asarray(detector.score(recording), dtype=np.float32))
+                os.replace(tmp, path)
+            out.append(np.load(path))
+        return out
+
+
+class _Context:
+    """The experiment's data and caches, loaded once per run."""
+
+    def __init__(self, settings: SimToRealSettings, log: Log) -> None:
+        self.s, self.log = settings, log
+        real_cache = settings.work / "real"
+        self.train = import_split(settings.shared, "train", real_cache)
+        self.validation = import_split(settings.shared, "validation", real_cache)
+        self.train_paths = [real_cache / _cache_name(lg, Path(DEFAULT_MAP)) for lg in real_logs(settings.shared, "train")]
+        self.real_files = {lg.path.name: lg.sha256 for split in ("train", "validation")
+                           for lg in real_logs(settings.shared, split)}  # type: ignore[arg-type]
+        self.upload = real_free_motion(self.train)
+        self.val_named = [(f"{r.header.session}-{self.real_files[f'{r.header.session}.csv.gz'][:16]}", r)
+                          for r in self.validation]
+        self.scores = _Scores(settings.work)
+
+    def model_folder(self, name: str, payload: dict[str, Any]) -> Path:
+        """Return the cache folder of a model named `name` whose inputs are `payload`."""
+        return self.s.work / "models" / f"{name}-{_digest(payload)}"
+
+
+def _train(ctx: _Context, name: str, paths: Sequence[Path], seed: int) -> Path:
+    """Train (or reuse) an MNN Ver 4 with `fleet train`'s default schedule on `paths`; return its folder."""
+    hashes = [hashlib.sha256(Path(p).read_bytes()).hexdigest() for p in paths]
+    folder = ctx.model_folder(f"{name}-s{seed}", {"files": hashes, "seed": seed, "epochs": ctx.s.baseline_epochs})
+    if not (folder / DETECTOR_FILE).is_file():
+        ctx.log(f"training {folder.name} on {len(paths)} recording(s)")
+        run_train_job(TrainJob(ModelSpec("mnn", "ver4"), seed, ctx.s.baseline_epochs, tuple(map(str, paths)),
+                               str(folder), ctx.s.threads))
+    return folder
+
+
+def _finetune(ctx: _Context, baseline: Path, collisions: Sequence[Path], seed: int) -> Path:
+    """Fine-tune (or reuse) the baseline on the real upload + twin collisions at r_col; return its folder."""
+    from pipelines.train.finetune import finetune_network
+    from pipelines.train.mixture import collision_windows, free_windows, mix
+
+    payload = {"baseline": _model_key(baseline), "r_col": ctx.s.collision_ratio, "seed": seed,
+               "epochs": ctx.s.finetune_epochs, "upload": [len(r) for r in ctx.upload],
+               "collisions": [p.name for p in collisions]}
+    folder = ctx.model_folder(f"finetuned-s{seed}", payload)
+    if (folder / DETECTOR_FILE).is_file():
+        return folder
+    detector = load_detector(baseline)
+    if not isinstance(detector, NeuralDetector):
+        raise SimToRealError(f"{baseline}: the baseline must be a neural detector")
+    scaler, iv = detector._scaler(), detector.input_version
+    free = free_windows(ctx.upload, iv, scaler)
+    pool = collision_windows([read_recording(p) for p in collisions], iv, scaler)
+    mixture = mix(free, pool, ctx.s.collision_ratio, seed)
+    ctx.log(f"fine-tuning {baseline.name}: {len(free)} real free windows + {len(mixture) - len(free)} twin collision "
+            f"windows (r_col {ctx.s.collision_ratio:g})")
+    tmp = folder.with_name(f".{folder.name}.tmp-{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        tuned, _ = finetune_network(detector, mixture, tmp / "train", seed=seed, max_epochs=ctx.s.finetune_epochs,
+                                    num_threads=ctx.s.threads)
+        tuned.save(tmp)
+        shutil.rmtree(tmp / "train", ignore_errors=True)
+        os.replace(tmp, folder)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return folder
+
+
+def _twin_rows(ctx: _Context, sources: list[TwinSource], tag: str, seed: int) -> list[Row]:
+    """Return the direct and fine-tuned rows of one twin fleet and seed."""
+    train = [t.path for t in sources if t.split == "train"]
+    collisions = [t.path for t in sources if t.split == "train" and t.scenario == COLLISION]
+    test = [(f"{t.path.stem}", read_recording(t.path)) for t in sources if t.split == "test"]
+    baseline = _train(ctx, f"twin-baseline{tag}", train, seed)
+    tuned = _finetune(ctx, baseline, collisions, seed)
+    rows = []
+    for label, recipe, folder in ((f"direct transfer of the twin baseline{tag}", "direct", baseline),
+                                  (f"product recipe: fine-tuned, r_col {ctx.s.collision_ratio * 100:g} %{tag}",
+                                   "finetuned", tuned)):
+        real = evaluate_real(ctx.scores.get(folder, ctx.val_named), ctx.validation, budget=ctx.s.budget_per_hour)
+        twin = evaluate_real(ctx.scores.get(folder, test), [r for _, r in test], budget=None) if test else None
+        rows.append(Row(label=label + "", recipe=recipe + tag, seed=seed, model=str(folder), real=real, twin=twin))
+    return rows
+
+
+def _real_row(ctx: _Context, seed: int) -> Row:
+    folder = _train(ctx, "real-train", ctx.train_paths, seed)
+    real = evaluate_real(ctx.scores.get(folder, ctx.val_named), ctx.validation, budget=ctx.s.budget_per_hour)
+    return Row(label="trained on the real collisions (real train split)", recipe="real", seed=seed,
+               model=str(folder), real=real)
+
+
+def _residuals(ctx: _Context, sources: list[TwinSource], tag: str) -> list[ResidualRow]:
+    """Return the fitted free-motion residual std of every twin unit (train free motion) and, once, the real logs."""
+    rows = []
+    for serial in sorted({t.serial for t in sources}):
+        recs = [read_recording(t.path) for t in sources if t.serial == serial and t.scenario == FREE]
+        rows.append(ResidualRow(name=f"twin {serial}{tag}", minutes=round(sum(r.duration_s for r in recs) / 60, 2),
+                                std_nm=[round(x, 3) for x in fitted_residual_std(recs)]))
+    if tag:
+        return rows
+    for rec in ctx.train:
+        parts = free_motion_parts(rec)
+        rows.append(ResidualRow(name=f"real {rec.header.session} (free stretches)",
+                                minutes=round(sum(p.duration_s for p in parts) / 60, 2),
+                                std_nm=[round(x, 3) for x in fitted_residual_std(parts)]))
+    return rows
+
+
+def _provenance(ctx: _Context, sources: list[TwinSource], started: float) -> SimToRealProvenance:
+    config = load_fleet_config(ctx.s.fleet_config)
+    s = ctx.s
+    settings = {"seeds": list(s.seeds), "baseline_epochs": s.baseline_epochs, "finetune_epochs": s.finetune_epochs,
+                "collision_ratio": s.collision_ratio, "threshold": 0.99, "onset_tolerance_ms": 200.0,
+                "cf_ms": 30.0, "grace_ms": 50.0, "budget_per_hour": s.budget_per_hour,
+                "matched_config": None if s.matched_config is None else str(s.matched_config)}
+    return SimToRealProvenance(
+        command=s.command, commit=git_commit(), wall_s=round(time.perf_counter() - started, 1),
+        generated_utc=_dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC"), twin_config=str(s.fleet_config),
+        twin_config_sha256=config.twin_config().sha256(), twin_files={t.path.name: t.sha256 for t in sources},
+        real_files=ctx.real_files, settings=settings)
+
+
+def _notes(out: Path) -> str:
+    """Return the hand-written notes beside the output (`<stem>.notes.md`), empty when there are none."""
+    path = Path(out).with_suffix(".notes.md")
+    return path.read_text() if path.is_file() else ""
+
+
+def write_result(result: SimToRealResult, out: Path) -> tuple[Path, Path]:
+    """Write `<out>.json` and `<out>` (Markdown rendered from it, with the notes) atomically; return both."""
+    out = Path(out)
+    js = out.with_suffix(".json")
+    write_text_atomic(js, result.model_dump_json(indent=1) + "\n")
+    write_text_atomic(out, render_sim_to_real(result, _notes(out)))
+    return out, js
+
+
+def rerender(out: Path) -> Path:
+    """Re-render `<out>` from `<out>.json` (no training, no scoring); return the Markdown path."""
+    js = Path(out).with_suffix(".json")
+    if not js.is_file():
+        raise SimToRealError(f"{js}: no sim-to-real result to render; run `fleet experiment sim-to-real` first")
+    try:
+        result = SimToRealResult.model_validate_json(js.read_text())
+    except ValueError as exc:
+        raise SimToRealError(f"{js}: not a sim-to-real result ({str(exc).splitlines()[0]})") from None
+    write_text_atomic(Path(out), render_sim_to_real(result, _notes(Path(out))))
+    return Path(out)
+
+
+def run_sim_to_real(settings: SimToRealSettings, log: Log = lambda _: None) -> tuple[Path, Path]:
+    """Run the experiment (reusing every cached recording, model and score); write and return (md, json)."""
+    import torch
+
+    settings.check()
+    torch.set_num_threads(settings.threads)
+    started = time.perf_counter()
+    ctx = _Context(settings, log)
+    fleets = [("", settings.fleet_config)] + ([(" (twin residual matched)", settings.matched_config)]
+                                              if settings.matched_config else [])
+    rows: list[Row] = []
+    residual: list[ResidualRow] = []
+    matched: list[ResidualRow] = []
+    first: list[TwinSource] = []
+    for tag, path in fleets:
+        sources = twin_sources(load_fleet_config(path), settings.work / "twin", settings.workers, log)
+        first = first or sources
+        (matched if tag else residual).extend(_residuals(ctx, sources, tag))
+        for seed in settings.seeds:
+            rows += _twin_rows(ctx, sources, tag, seed)
+    rows += [_real_row(ctx, seed) for seed in settings.seeds]
+    upload = {"minutes": round(sum(r.duration_s for r in ctx.upload) / 60, 2), "stretches": len(ctx.upload),
+              "before_s": FREE_BEFORE_S, "after_s": FREE_AFTER_S, "min_s": MIN_FREE_S}
+    result = SimToRealResult(provenance=_provenance(ctx, first, started), upload=upload, residual=residual,
+                             rows=rows, matched_residual=matched)
+    return write_result(result, settings.out)

@@ -1,0 +1,134 @@
+"""Render the sim-to-real result (JSON) as Markdown: rows per seed, medians per recipe, the verdict, the data.
+
+The verdict per recipe is computed, not written: the goal of issue 22 for a shipped recipe on the
+real validation logs is, at ≤ 30 FPn/h, DF ≤ 2.5 % and median DD ≤ 50 ms; a recipe meets it when the
+median over seeds of its equal-budget operating point does. Hand-written notes (what limits the
+transfer, what was tried) live in `<out stem>.notes.md` beside the output and are included verbatim.
+"""
+
+from __future__ import annotations
+
+import statistics
+from collections.abc import Sequence
+
+from pipelines.experiments.sim_to_real_results import (
+    BUDGET_PER_HOUR,
+    CF_MS,
+    ONSET_TOLERANCE_MS,
+    RealMetrics,
+    ResidualRow,
+    Row,
+    SimToRealResult,
+)
+
+__all__ = ["GOAL_DF", "GOAL_DD_MS", "meets_goal", "render_sim_to_real"]
+
+GOAL_DF = 0.025
+GOAL_DD_MS = 50.0
+
+
+def _f(value: float | None, digits: int = 0) -> str:
+    return "–" if value is None else f"{value:.{digits}f}"
+
+
+def _cells(m: RealMetrics) -> list[str]:
+    cells = [f"{m.missed}/{m.events}", _f(m.dd_median_ms), _f(m.dd_p95_ms), _f(m.fpn_per_hour),
+             _f(m.fpn_per_hour_cf), _f(m.roc_auc, 3)]
+    b = m.at_budget
+    cells += ["–"] * 3 if b is None else [f"{b.threshold:.4g}", f"{b.missed}/{m.events}", _f(b.dd_median_ms)]
+    return cells
+
+
+def _median(values: Sequence[float | None]) -> float | None:
+    have = [v for v in values if v is not None]
+    return statistics.median(have) if have else None
+
+
+def meets_goal(rows: Sequence[Row]) -> bool:
+    """Return whether the seeds' median operating point at the false-alarm budget meets the issue's goal."""
+    points = [r.real.at_budget for r in rows if r.real.at_budget is not None]
+    if not points:
+        return False
+    events = rows[0].real.events
+    missed = _median([p.missed for p in points])
+    dd = _median([p.dd_median_ms for p in points])
+    return missed is not None and dd is not None and missed <= GOAL_DF * events and dd <= GOAL_DD_MS
+
+
+def _rows_table(rows: Sequence[Row]) -> list[str]:
+    out = [f"| recipe | seed | missed / events | DD median ms | DD p95 ms | FPn/h | FPn/h CF {CF_MS:g} ms | ROC-AUC "
+           f"| thr. at ≤ {BUDGET_PER_HOUR:g} FPn/h | missed there | DD median there |",
+           "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        out.append("| " + " | ".join([r.label, str(r.seed), *_cells(r.real)]) + " |")
+    return out
+
+
+def _summary(rows: Sequence[Row]) -> list[str]:
+    out = ["| recipe | seeds | median missed | median DD ms | median FPn/h | median FPn/h CF | median ROC-AUC "
+           f"| median missed at ≤ {BUDGET_PER_HOUR:g}/h | median DD there | meets the goal |",
+           "|---|---|---|---|---|---|---|---|---|---|"]
+    for label in dict.fromkeys(r.label for r in rows):
+        group = [r for r in rows if r.label == label]
+        m = [r.real for r in group]
+        b = [x.at_budget for x in m if x.at_budget is not None]
+        cells = [label, str(len(group)), f"{_f(_median([x.missed for x in m]))}/{m[0].events}",
+                 _f(_median([x.dd_median_ms for x in m])), _f(_median([x.fpn_per_hour for x in m])),
+                 _f(_median([x.fpn_per_hour_cf for x in m])), _f(_median([x.roc_auc for x in m]), 3),
+                 _f(_median([p.missed for p in b])), _f(_median([p.dd_median_ms for p in b])),
+                 "yes" if meets_goal(group) else "no"]
+        out.append("| " + " | ".join(cells) + " |")
+    return out
+
+
+def _twin_table(rows: Sequence[Row]) -> list[str]:
+    out = ["| recipe | seed | missed / events | DD median ms | DD p95 ms | FPn/h | FPn/h CF | ROC-AUC |",
+           "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        if r.twin is not None:
+            out.append("| " + " | ".join([r.label, str(r.seed), *_cells(r.twin)[:6]]) + " |")
+    return out
+
+
+def _residual_table(rows: Sequence[ResidualRow]) -> list[str]:
+    out = ["| recordings | minutes | j1 | j2 | j3 | j4 | j5 | j6 |", "|---|---|---|---|---|---|---|---|"]
+    out += ["| " + " | ".join([r.name, f"{r.minutes:g}", *(f"{x:.2f}" for x in r.std_nm)]) + " |" for r in rows]
+    return out
+
+
+def _provenance(result: SimToRealResult) -> list[str]:
+    p = result.provenance
+    out = ["## How these numbers were made", "", f"- command: `{p.command}`", f"- commit: `{p.commit}`, "
+           f"generated {p.generated_utc}, {p.wall_s:.0f} s (with caches)",
+           f"- twin fleet: `{p.twin_config}` (twin config sha256 `{p.twin_config_sha256[:16]}`)",
+           "- settings: " + ", ".join(f"{k} = {v}" for k, v in p.settings.items()), "", "Data (sha256, first 16):", ""]
+    out += [f"- real `{name}`: `{digest[:16]}`" for name, digest in p.real_files.items()]
+    out += [f"- twin `{name}`: `{digest[:16]}`" for name, digest in p.twin_files.items()]
+    return out
+
+
+def render_sim_to_real(result: SimToRealResult, notes: str = "") -> str:
+    """Return the Markdown page of a sim-to-real result (notes, if given, follow the tables)."""
+    u = result.upload
+    lines = ["# The real M0609 as a new unit: sim-to-real transfer", "",
+             "Generated by `fleet experiment sim-to-real` from the JSON beside this file; do not edit the tables.", "",
+             f"Scored on the real validation logs (tool5kg_log7–9, 100 Hz): threshold 0.99, onset tolerance "
+             f"{ONSET_TOLERANCE_MS:g} ms, grace 50 ms, FPn/h without CF and with CF {CF_MS:g} ms; an event is one "
+             "labelled run (an observer restart inside it does not make two). The last three columns are the "
+             f"operating point at an equal false-alarm rate (lowest threshold with ≤ {BUDGET_PER_HOUR:g} FPn/h, "
+             "chosen on these logs: a ranking comparison, not a shipped threshold).", "",
+             f"The real unit's upload (free motion only): {u['minutes']:g} min in {u['stretches']:g} stretches of the "
+             f"real train split (clear of every labelled run by {u['before_s']:g} s before and {u['after_s']:g} s "
+             "after, each ≥ 1 s) plus joint_free_log3.", "", "## Per recipe (median over seeds)", ""]
+    lines += _summary(result.rows)
+    lines += ["", f"Goal (issue 22): at ≤ {BUDGET_PER_HOUR:g} FPn/h, DF ≤ {GOAL_DF * 100:g} % and median DD ≤ "
+              f"{GOAL_DD_MS:g} ms.", "", "## Per seed", ""]
+    lines += _rows_table(result.rows)
+    lines += ["", "## The same twin models on the twin sources' own test set (100 Hz)", ""]
+    lines += _twin_table(result.rows)
+    lines += ["", "## Free-motion residual after a Coulomb + viscous fit (std, Nm)", ""]
+    lines += _residual_table(result.residual + result.matched_residual)
+    lines += ["", *(_provenance(result))]
+    if notes.strip():
+        lines += ["", notes.strip()]
+    return "\n".join(lines) + "\n"
