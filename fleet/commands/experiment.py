@@ -169,7 +169,7 @@ def sim_to_real(
     matched_config: Path | None = typer.Option(None, "--matched-config",
                                                help="a second twin fleet (e.g. residual-matched) for extra rows"),
     baseline_epochs: int | None = typer.Option(None, "--baseline-epochs",
-                                               help="epochs of the baselines and the real model (default: fleet train's)"),
+                                               help="epochs of the baselines and the real model (default: 40)"),
     finetune_epochs: int = typer.Option(20, "--finetune-epochs", help="fine-tuning epochs (the job's default)"),
     collision_ratio: float = typer.Option(0.025, "--collision-ratio", help="r_col of the fine-tuning mixture"),
     threads: int = typer.Option(1, "--threads", help="torch threads"),

@@ -138,7 +138,8 @@ class _Context:
         real_cache = settings.work / "real"
         self.train = import_split(settings.shared, "train", real_cache)
         self.validation = import_split(settings.shared, "validation", real_cache)
-        self.train_paths = [real_cache / _cache_name(lg, Path(DEFAULT_MAP)) for lg in real_logs(settings.shared, "train")]
+        self.train_paths = [real_cache / _cache_name(lg, Path(DEFAULT_MAP))
+                            for lg in real_logs(settings.shared, "train")]
         self.real_files = {lg.path.name: lg.sha256 for split in ("train", "validation")
                            for lg in real_logs(settings.shared, split)}  # type: ignore[arg-type]
         self.upload = real_free_motion(self.train)

@@ -82,7 +82,8 @@ def twin_sources(config: FleetConfig, root: str | Path, workers: int = 1,
     missing = [(twin.model_dump(mode="json"), job.session, str(p)) for job, p in zip(jobs, paths, strict=True)
                if not _is_cached(p, twin, job.session)]
     if missing:
-        log(f"simulating {len(missing)} twin recording(s) at 1 kHz ({sum(m[1].duration_s for m in missing) / 60:.0f} min)")
+        minutes = sum(m[1].duration_s for m in missing) / 60
+        log(f"simulating {len(missing)} twin recording(s) at 1 kHz ({minutes:.0f} min)")
         _run_jobs(missing, workers)
     out = []
     for job, path in zip(jobs, paths, strict=True):
