@@ -146,7 +146,7 @@ def transfer(
 def sim_to_real_command_line(seeds: list[int], out: Path, fleet_config: Path, matched_config: Path | None,
                              baseline_epochs: int | None, finetune_epochs: int, collision_ratio: float) -> str:
     """Return the canonical `fleet experiment sim-to-real` command line (recorded in its page)."""
-    words = ["fleet experiment sim-to-real --seeds", *map(str, seeds), f"--out {out}"]
+    words = ["fleet experiment sim-to-real", *(f"--seeds {s}" for s in seeds), f"--out {out}"]
     words += [f"--fleet-config {fleet_config}"] if fleet_config != SIM_TO_REAL_FLEET else []
     words += [f"--matched-config {matched_config}"] if matched_config else []
     words += [f"--baseline-epochs {baseline_epochs}"] if baseline_epochs is not None else []

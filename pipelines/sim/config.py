@@ -167,6 +167,31 @@ class JointDefect(_Section):
     viscous_factor: float = Field(3.0, gt=0, description="true viscous friction x this")
 
 
+class DisturbanceSection(_Section):
+    """Unmodelled joint torque: what neither the nominal model, the friction law nor the current sees.
+
+    Off by default (std 0 on every joint). A real arm's free-motion residual, after a Coulomb +
+    viscous fit, keeps torque the twin's physics does not make (gravity and tool model error, load-
+    and position-dependent friction); on the real M0609 it is slow (correlation still 0.5 after 1 s)
+    and largest on joint 2. Here it is a per-joint Ornstein-Uhlenbeck torque of std `std_nm` and
+    correlation time `correlation_time_s`, acting on the joint and never measured.
+    """
+
+    std_nm: Joint6 = Field((0.0,) * 6, description="stationary std per joint, Nm")
+    correlation_time_s: float = Field(1.0, gt=0, description="1/e time of its autocorrelation, s")
+
+    @model_validator(mode="after")
+    def _check(self) -> DisturbanceSection:
+        if any(s < 0 for s in self.std_nm):
+            raise ValueError(f"disturbance std_nm must be >= 0, got {self.std_nm}")
+        return self
+
+    @property
+    def active(self) -> bool:
+        """Return True when any joint has a disturbance."""
+        return any(s > 0 for s in self.std_nm)
+
+
 class TwinConfig(_Section):
     """Every parameter of the twin of one robot model; one instance describes the whole fleet."""
 
@@ -179,13 +204,15 @@ class TwinConfig(_Section):
     collisions: CollisionSection = CollisionSection()
     observer_gain: Joint6 = (20.0,) * 6
     defects: tuple[JointDefect, ...] = Field((), description="units drawn with a defective joint (default none)")
+    disturbance: DisturbanceSection = Field(DisturbanceSection(), description="unmodelled torque (default none)")
 
     def sha256(self) -> str:
         """Return the hex sha256 of the canonical JSON of this config (recorded in headers).
 
-        A config without defects hashes as it did before defects existed.
+        A config without defects or disturbance hashes as it did before either existed.
         """
-        payload = self.model_dump(mode="json", exclude={"defects"} if not self.defects else None)
+        exclude = ({"defects"} if not self.defects else set()) | (set() if self.disturbance.active else {"disturbance"})
+        payload = self.model_dump(mode="json", exclude=exclude or None)
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
 
     def with_defect(self, serial: str, joint: int, coulomb_factor: float = 3.0,

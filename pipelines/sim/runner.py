@@ -29,6 +29,7 @@ from pipelines.sim.controller import (
     make_controller,
     pd_command,
 )
+from pipelines.sim.disturbance import disturbance_torque
 from pipelines.sim.mob import batch_momentum_observer
 from pipelines.sim.physics import (
     ROW_ARMATURE,
@@ -88,6 +89,10 @@ class Session:
             return self.seed(robot)
         return np.random.SeedSequence(seed_entropy("program", *self._key(robot), self.program, self.part))
 
+    def disturbance_entropy(self, robot: str) -> int:
+        """Return the entropy of this part's unmodelled-torque stream (TwinConfig.disturbance)."""
+        return seed_entropy("disturbance", *self._key(robot), self.serial, self.session, self.part)
+
     def warmth_seed(self, robot: str) -> np.random.SeedSequence:
         """Return the SeedSequence of the session's start warmth (shared by all its parts)."""
         return np.random.SeedSequence(seed_entropy("warmth", *self._key(robot), self.serial, self.session))
@@ -109,7 +114,7 @@ def step_kernel(
             st, j, k == 0, inputs[k, j, 0], inputs[k, j, 1], inputs[k, j, 2], prm, dt, alpha
         )
         current = tau_cmd / prm[_MOTOR0, j] + inputs[k, j, 3]
-        tau_motor = prm[_MOTOR0, j] * prm[_MOTOR0 + 1, j] * current
+        tau_motor = prm[_MOTOR0, j] * prm[_MOTOR0 + 1, j] * current + inputs[k, j, 4]
         tau_f = joint_torque_and_armature(st, j, tau_motor, friction, prm[_MOTOR0 + 2, j], warmth, dt)
         out[k, j, 0] = q_enc
         out[k, j, 1] = v_filt
@@ -270,10 +275,11 @@ def simulate(config: TwinConfig, session: Session, progress: ProgressCallback | 
         np.random.default_rng(streams[2]),
         np.random.default_rng(session.warmth_seed(config.robot.name)),
     )
-    inputs = np.empty((n, N_JOINTS, 4))
+    inputs = np.empty((n, N_JOINTS, 5))
     inputs[:, :, 0] = feedforward_torque(nominal, traj.q, traj.dq, traj.ddq)
     inputs[:, :, 1], inputs[:, :, 2] = traj.q, traj.dq
     inputs[:, :, 3] = config.sensors.current_loop_noise_a * noise_rng.standard_normal((n, N_JOINTS))
+    inputs[:, :, 4] = disturbance_torque(config.disturbance, session.disturbance_entropy(config.robot.name), n, dt)
     start_warmth = float(warm_rng.uniform(*config.friction.start_warmth))
     physics.reset(traj.q[0])
     prm = step_parameters(controller, unit, config, start_warmth, session.time_offset_s)
