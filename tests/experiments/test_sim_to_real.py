@@ -1,0 +1,153 @@
+"""The real M0609 as a new unit: its free-motion upload, the evaluation on real logs, the command end to end."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from pipelines.data.recording import SIGNALS, Recording, RecordingHeader
+from pipelines.experiments.real_logs import import_split
+from pipelines.experiments.sim_to_real_data import free_motion_mask, free_motion_parts, real_free_motion
+from pipelines.experiments.sim_to_real_results import evaluate_real
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _recording(label: np.ndarray, rate_hz: float = 100.0, scores: bool = False) -> Recording:
+    n = len(label)
+    header = RecordingHeader(serial="SN-S2R", robot_model="m0609", urdf_sha256="0" * 64, tool_mass_kg=5.0,
+                             rate_hz=rate_hz, scenario="collision", source="import", observer_gain=(20.0,) * 6)
+    signals = {s: np.zeros((n, 6), np.float32) for s in SIGNALS}
+    start = np.zeros(n, bool)
+    start[0] = True
+    return Recording(header, np.arange(n) / rate_hz, signals, np.asarray(label, bool), start)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.booleans(), min_size=1, max_size=400), st.integers(0, 30), st.integers(0, 60))
+def test_free_motion_never_keeps_a_labelled_or_a_margin_sample(label, before, after):
+    label = np.asarray(label, bool)
+    keep = free_motion_mask(label, 100.0, before / 100.0, after / 100.0)
+    for i in np.flatnonzero(keep):
+        assert not label[max(0, i - after): i + before + 1].any()
+    parts = free_motion_parts(_recording(label), before / 100.0, after / 100.0, min_s=0.05)
+    kept_total = sum(len(p) for p in parts)
+    assert kept_total <= keep.sum()
+    assert all(len(p) >= 5 and not p.collision.any() and p.segment_start[0] for p in parts)
+
+
+def test_free_stretches_are_the_gaps_between_events_less_the_margins():
+    label = np.zeros(1000, bool)
+    label[300:350] = True  # one 0.5 s event
+    parts = free_motion_parts(_recording(label), before_s=0.2, after_s=0.5, min_s=1.0)
+    assert [(p.t[0], p.t[-1]) for p in parts] == [(0.0, 2.79), (4.0, 9.99)]
+
+
+def test_an_event_cut_by_an_observer_restart_counts_once():
+    label = np.zeros(3000, bool)
+    label[1000:1060] = True
+    rec = _recording(label)
+    rec.segment_start[1030] = True  # a seg_break inside the labelled run
+    p = np.zeros(3000)
+    p[1002:1010] = 1.0
+    m = evaluate_real([p], [rec], budget=None)
+    assert (m.events, m.missed, m.dd_median_ms) == (1, 0, 20.0)
+    assert m.fpn_per_hour == 0.0 and m.at_budget is None
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory):
+    """The experiment's work folder, shared by this module's tests (the real logs import into work/real once)."""
+    return tmp_path_factory.mktemp("work")
+
+
+@pytest.fixture(scope="module")
+def real_train(shared_dir, work):
+    return import_split(shared_dir, "train", work / "real")
+
+
+@pytest.mark.real_data
+def test_the_real_upload_is_free_motion_only_with_margins(real_train):
+    upload = real_free_motion(real_train)
+    assert not any(p.collision.any() for p in upload)
+    joint_free = [p for p in upload if p.header.session == "joint_free_log3"]
+    assert len(joint_free) == 1 and len(joint_free[0]) == len(real_train[-1])
+    for rec in real_train[:6]:
+        keep = free_motion_mask(rec.collision, 100.0)
+        kept = sum(len(p) for p in upload if p.header.session == rec.header.session)
+        assert 0 < kept <= keep.sum()
+    minutes = sum(p.duration_s for p in upload) / 60
+    assert 8.0 < minutes < 12.0
+
+
+TINY_FLEET = """
+fleet_seed = 5
+robot = "m0609"
+scale = 1.0
+max_part_minutes = 10.0
+
+[twin.robot]
+tool_com_m = [0.0003, -0.1834, -0.0026]
+
+[[units]]
+serial = "M0609-TINY-1"
+role = "source"
+
+[[sessions]]
+split = "train"
+scenario = "free_motion"
+roles = ["source"]
+tools_kg = [5.0]
+minutes = 0.25
+
+[[sessions]]
+split = "train"
+scenario = "collision_session"
+roles = ["source"]
+tools_kg = [5.0]
+minutes = 0.5
+"""
+
+
+@pytest.mark.real_data
+def test_the_command_on_a_tiny_twin_renders_the_table(shared_dir, work, real_train, tmp_path):
+    fleet = tmp_path / "tiny.toml"
+    fleet.write_text(textwrap.dedent(TINY_FLEET))
+    out = tmp_path / "page" / "transfer.md"
+    out.parent.mkdir()
+    (out.parent / "transfer.notes.md").write_text("## Notes\n\nhand-written findings\n")
+    env = dict(os.environ, PYTHONPATH=str(REPO), FLEET_SHARED=str(shared_dir))
+    cmd = [sys.executable, "-m", "fleet.cli", "experiment", "sim-to-real", "--seeds", "4", "--out", str(out),
+           "--work", str(work), "--fleet-config", str(fleet), "--baseline-epochs", "1",
+           "--finetune-epochs", "1"]
+    done = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=240)
+    assert done.returncode == 0, done.stdout + done.stderr
+    page = out.read_text()
+    result = json.loads(out.with_suffix(".json").read_text())
+    assert [r["recipe"] for r in result["rows"]] == ["direct", "finetuned", "real"]
+    assert all(r["real"]["events"] == 277 and r["seed"] == 4 for r in result["rows"])
+    assert "| direct transfer of the twin baseline | 4 | " in page
+    assert "onset tolerance 200 ms" in page and "hand-written findings" in page
+    assert "--seeds 4" in result["provenance"]["command"]
+    assert set(result["provenance"]["real_files"]) >= {"tool5kg_log7.csv.gz", "joint_free_log3.csv.gz"}
+    (out.parent / "transfer.notes.md").unlink()
+    again = subprocess.run([*cmd, "--render-only"], cwd=REPO, env=env, capture_output=True, text=True, timeout=60)
+    assert again.returncode == 0, again.stderr
+    assert "hand-written findings" not in out.read_text()
+
+
+def test_render_only_without_a_result_names_the_missing_file(tmp_path):
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    done = subprocess.run([sys.executable, "-m", "fleet.cli", "experiment", "sim-to-real", "--render-only", "--out",
+                           str(tmp_path / "x.md")], cwd=REPO, env=env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2
+    assert "x.json: no sim-to-real result to render" in done.stdout + done.stderr
