@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import typer
@@ -144,7 +144,8 @@ def transfer(
 
 
 def sim_to_real_command_line(seeds: list[int], out: Path, fleet_config: Path, matched_config: Path | None,
-                             baseline_epochs: int | None, finetune_epochs: int, collision_ratio: float) -> str:
+                             baseline_epochs: int | None, finetune_epochs: int, collision_ratio: float,
+                             diagnostic_inputs: Sequence[str] = ()) -> str:
     """Return the canonical `fleet experiment sim-to-real` command line (recorded in its page)."""
     words = ["fleet experiment sim-to-real", *(f"--seeds {s}" for s in seeds), f"--out {out}"]
     words += [f"--fleet-config {fleet_config}"] if fleet_config != SIM_TO_REAL_FLEET else []
@@ -152,6 +153,7 @@ def sim_to_real_command_line(seeds: list[int], out: Path, fleet_config: Path, ma
     words += [f"--baseline-epochs {baseline_epochs}"] if baseline_epochs is not None else []
     words += [f"--finetune-epochs {finetune_epochs}"] if finetune_epochs != 20 else []
     words += [f"--collision-ratio {collision_ratio:g}"] if collision_ratio != 0.025 else []
+    words += [f"--diagnostic-input {iv}" for iv in diagnostic_inputs]
     return " ".join(words)
 
 
@@ -172,6 +174,8 @@ def sim_to_real(
                                                help="epochs of the baselines and the real model (default: 40)"),
     finetune_epochs: int = typer.Option(20, "--finetune-epochs", help="fine-tuning epochs (the job's default)"),
     collision_ratio: float = typer.Option(0.025, "--collision-ratio", help="r_col of the fine-tuning mixture"),
+    diagnostic_input: list[str] = typer.Option([], "--diagnostic-input",
+                                               help="extra twin baselines with this input version (e.g. ver3)"),
     threads: int = typer.Option(1, "--threads", help="torch threads"),
     workers: int = typer.Option(1, "--workers", help="processes simulating the twin"),
     render_only: bool = typer.Option(False, "--render-only", help="only re-render the page from its JSON"),
@@ -189,11 +193,11 @@ def sim_to_real(
         console.print(f"[dim]{time.perf_counter() - started:7.1f} s[/] {message}", highlight=False)
 
     command = sim_to_real_command_line(seeds, out, fleet_config, matched_config, baseline_epochs, finetune_epochs,
-                                       collision_ratio)
+                                       collision_ratio, diagnostic_input)
     settings = SimToRealSettings(shared=shared or shared_folder(), out=out, work=work, fleet_config=fleet_config,
                                  matched_config=matched_config, seeds=tuple(seeds), baseline_epochs=baseline_epochs,
                                  finetune_epochs=finetune_epochs, collision_ratio=collision_ratio, threads=threads,
-                                 workers=workers, command=command)
+                                 workers=workers, command=command, diagnostic_inputs=tuple(diagnostic_input))
     with user_errors(SimToRealError, RealLogsMissing, MixtureError, ExperimentTrainingError, RecordingError,
                      DetectorError, SimConfigError):
         if render_only:

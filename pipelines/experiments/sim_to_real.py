@@ -41,6 +41,7 @@ from pipelines.experiments.sim_to_real_data import (
     FREE_BEFORE_S,
     MIN_FREE_S,
     TwinSource,
+    collision_contrast,
     fitted_residual_std,
     free_motion_parts,
     real_free_motion,
@@ -89,6 +90,8 @@ class SimToRealSettings:
     workers: int = 1
     command: str = ""
     budget_per_hour: float = 30.0
+    #: Input versions of extra twin baselines (diagnostic rows), e.g. ('ver3',): τ_MOB and q̇ without tracking errors.
+    diagnostic_inputs: tuple[str, ...] = ()
     options: dict[str, Any] = field(default_factory=dict)
 
     def check(self) -> None:
@@ -152,18 +155,21 @@ class _Context:
         return self.s.work / "models" / f"{name}-{_digest(payload)}"
 
 
-def _train(ctx: _Context, name: str, paths: Sequence[Path], seed: int) -> Path:
-    """Train (or reuse) an MNN Ver 4 with `fleet train`'s default schedule on `paths`; return its folder."""
+def _train(ctx: _Context, name: str, paths: Sequence[Path], seed: int, input_version: str = "ver4") -> Path:
+    """Train (or reuse) an MNN with `fleet train`'s default schedule on `paths`; return its folder."""
     hashes = [hashlib.sha256(Path(p).read_bytes()).hexdigest() for p in paths]
-    folder = ctx.model_folder(f"{name}-s{seed}", {"files": hashes, "seed": seed, "epochs": ctx.s.baseline_epochs})
+    payload: dict[str, Any] = {"files": hashes, "seed": seed, "epochs": ctx.s.baseline_epochs}
+    if input_version != "ver4":
+        name, payload = f"{name}-{input_version}", payload | {"input": input_version}
+    folder = ctx.model_folder(f"{name}-s{seed}", payload)
     if not (folder / DETECTOR_FILE).is_file():
         ctx.log(f"training {folder.name} on {len(paths)} recording(s)")
-        run_train_job(TrainJob(ModelSpec("mnn", "ver4"), seed, ctx.s.baseline_epochs, tuple(map(str, paths)),
+        run_train_job(TrainJob(ModelSpec("mnn", input_version), seed, ctx.s.baseline_epochs, tuple(map(str, paths)),
                                str(folder), ctx.s.threads))
     return folder
 
 
-def _finetune(ctx: _Context, baseline: Path, collisions: Sequence[Path], seed: int) -> Path:
+def _finetune(ctx: _Context, baseline: Path, collisions: Sequence[Path], seed: int, name: str = "finetuned") -> Path:
     """Fine-tune (or reuse) the baseline on the real upload + twin collisions at r_col; return its folder."""
     from pipelines.train.finetune import finetune_network
     from pipelines.train.mixture import collision_windows, free_windows, mix
@@ -171,7 +177,7 @@ def _finetune(ctx: _Context, baseline: Path, collisions: Sequence[Path], seed: i
     payload = {"baseline": _model_key(baseline), "r_col": ctx.s.collision_ratio, "seed": seed,
                "epochs": ctx.s.finetune_epochs, "upload": [len(r) for r in ctx.upload],
                "collisions": [p.name for p in collisions]}
-    folder = ctx.model_folder(f"finetuned-s{seed}", payload)
+    folder = ctx.model_folder(f"{name}-s{seed}", payload)
     if (folder / DETECTOR_FILE).is_file():
         return folder
     detector = load_detector(baseline)
@@ -196,12 +202,13 @@ def _finetune(ctx: _Context, baseline: Path, collisions: Sequence[Path], seed: i
     return folder
 
 
-def _twin_rows(ctx: _Context, sources: list[TwinSource], tag: str, seed: int) -> list[Row]:
-    """Return the direct and fine-tuned rows of one twin fleet and seed."""
+def _twin_rows(ctx: _Context, sources: list[TwinSource], tag: str, seed: int, input_version: str = "ver4",
+               oracle: bool = False) -> list[Row]:
+    """Return the direct and fine-tuned rows of one twin fleet, input version and seed (and the diagnostic)."""
     train = [t.path for t in sources if t.split == "train"]
     collisions = [t.path for t in sources if t.split == "train" and t.scenario == COLLISION]
     test = [(f"{t.path.stem}", read_recording(t.path)) for t in sources if t.split == "test"]
-    baseline = _train(ctx, f"twin-baseline{tag}", train, seed)
+    baseline = _train(ctx, "twin-baseline" + ("-matched" if "matched" in tag else ""), train, seed, input_version)
     tuned = _finetune(ctx, baseline, collisions, seed)
     rows = []
     for label, recipe, folder in ((f"direct transfer of the twin baseline{tag}", "direct", baseline),
@@ -209,8 +216,18 @@ def _twin_rows(ctx: _Context, sources: list[TwinSource], tag: str, seed: int) ->
                                    "finetuned", tuned)):
         real = evaluate_real(ctx.scores.get(folder, ctx.val_named), ctx.validation, budget=ctx.s.budget_per_hour)
         twin = evaluate_real(ctx.scores.get(folder, test), [r for _, r in test], budget=None) if test else None
-        rows.append(Row(label=label + "", recipe=recipe + tag, seed=seed, model=str(folder), real=real, twin=twin))
+        rows.append(Row(label=label, recipe=recipe + tag, seed=seed, model=str(folder), real=real, twin=twin))
+    if oracle:
+        rows.append(_oracle_row(ctx, baseline, seed))
     return rows
+
+
+def _oracle_row(ctx: _Context, baseline: Path, seed: int) -> Row:
+    """The diagnostic row: the same fine-tuning with the real train split's collisions instead of the twin's."""
+    folder = _finetune(ctx, baseline, ctx.train_paths[:-1], seed, "finetuned-realcoll")
+    real = evaluate_real(ctx.scores.get(folder, ctx.val_named), ctx.validation, budget=ctx.s.budget_per_hour)
+    label = f"diagnostic: fine-tuned with real instead of twin collisions, r_col {ctx.s.collision_ratio * 100:g} %"
+    return Row(label=label, recipe="finetuned-real-collisions", seed=seed, model=str(folder), real=real)
 
 
 def _real_row(ctx: _Context, seed: int) -> Row:
@@ -220,20 +237,26 @@ def _real_row(ctx: _Context, seed: int) -> Row:
                model=str(folder), real=real)
 
 
+def _residual_row(name: str, free: Sequence[Recording], labelled: Sequence[Recording]) -> ResidualRow:
+    contrast = collision_contrast(labelled) if labelled else (None, None)
+    return ResidualRow(name=name, minutes=round(sum(r.duration_s for r in free) / 60, 2),
+                       std_nm=[round(x, 3) for x in fitted_residual_std(free)],
+                       p95_collision_nm=None if contrast[0] is None else [round(x, 2) for x in contrast[0]],
+                       p95_free_nm=None if contrast[1] is None else [round(x, 2) for x in contrast[1]])
+
+
 def _residuals(ctx: _Context, sources: list[TwinSource], tag: str) -> list[ResidualRow]:
-    """Return the fitted free-motion residual std of every twin unit (train free motion) and, once, the real logs."""
+    """Return the residual figures of every twin unit (train sessions) and, once, of every real train log."""
     rows = []
     for serial in sorted({t.serial for t in sources}):
-        recs = [read_recording(t.path) for t in sources if t.serial == serial and t.scenario == FREE]
-        rows.append(ResidualRow(name=f"twin {serial}{tag}", minutes=round(sum(r.duration_s for r in recs) / 60, 2),
-                                std_nm=[round(x, 3) for x in fitted_residual_std(recs)]))
+        mine = [t for t in sources if t.serial == serial and t.split == "train"]
+        rows.append(_residual_row(f"twin {serial}{tag}", [read_recording(t.path) for t in mine if t.scenario == FREE],
+                                  [read_recording(t.path) for t in mine if t.scenario == COLLISION]))
     if tag:
         return rows
     for rec in ctx.train:
-        parts = free_motion_parts(rec)
-        rows.append(ResidualRow(name=f"real {rec.header.session} (free stretches)",
-                                minutes=round(sum(p.duration_s for p in parts) / 60, 2),
-                                std_nm=[round(x, 3) for x in fitted_residual_std(parts)]))
+        labelled = [rec] if rec.collision.any() else []
+        rows.append(_residual_row(f"real {rec.header.session}", free_motion_parts(rec), labelled))
     return rows
 
 
@@ -243,7 +266,8 @@ def _provenance(ctx: _Context, sources: list[TwinSource], started: float) -> Sim
     settings = {"seeds": list(s.seeds), "baseline_epochs": s.baseline_epochs, "finetune_epochs": s.finetune_epochs,
                 "collision_ratio": s.collision_ratio, "threshold": 0.99, "onset_tolerance_ms": 200.0,
                 "cf_ms": 30.0, "grace_ms": 50.0, "budget_per_hour": s.budget_per_hour,
-                "matched_config": None if s.matched_config is None else str(s.matched_config)}
+                "matched_config": None if s.matched_config is None else str(s.matched_config),
+                "diagnostic_inputs": ",".join(s.diagnostic_inputs) or None}
     return SimToRealProvenance(
         command=s.command, commit=git_commit(), wall_s=round(time.perf_counter() - started, 1),
         generated_utc=_dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC"), twin_config=str(s.fleet_config),
@@ -279,6 +303,15 @@ def rerender(out: Path) -> Path:
     return Path(out)
 
 
+def _variants(settings: SimToRealSettings) -> list[tuple[str, Path, str]]:
+    """Return (row tag, twin fleet, input version) of every twin baseline family, the product's first."""
+    out = [("", settings.fleet_config, "ver4")]
+    if settings.matched_config is not None:
+        out.append((" (twin residual matched)", settings.matched_config, "ver4"))
+    out += [(f" ({iv}: no tracking-error input)", settings.fleet_config, iv) for iv in settings.diagnostic_inputs]
+    return out
+
+
 def run_sim_to_real(settings: SimToRealSettings, log: Log = lambda _: None) -> tuple[Path, Path]:
     """Run the experiment (reusing every cached recording, model and score); write and return (md, json)."""
     import torch
@@ -287,19 +320,19 @@ def run_sim_to_real(settings: SimToRealSettings, log: Log = lambda _: None) -> t
     torch.set_num_threads(settings.threads)
     started = time.perf_counter()
     ctx = _Context(settings, log)
-    fleets = [("", settings.fleet_config)] + ([(" (twin residual matched)", settings.matched_config)]
-                                              if settings.matched_config else [])
     rows: list[Row] = []
     residual: list[ResidualRow] = []
     matched: list[ResidualRow] = []
-    first: list[TwinSource] = []
-    for tag, path in fleets:
-        sources = twin_sources(load_fleet_config(path), settings.work / "twin", settings.workers, log)
-        first = first or sources
-        (matched if tag else residual).extend(_residuals(ctx, sources, tag))
+    fleets: dict[Path, list[TwinSource]] = {}
+    for tag, path, iv in _variants(settings):
+        if path not in fleets:
+            fleets[path] = twin_sources(load_fleet_config(path), settings.work / "twin", settings.workers, log)
+            (matched if tag else residual).extend(_residuals(ctx, fleets[path], tag))
         for seed in settings.seeds:
-            rows += _twin_rows(ctx, sources, tag, seed)
-    rows += [_real_row(ctx, seed) for seed in settings.seeds]
+            rows += _twin_rows(ctx, fleets[path], tag, seed, iv, oracle=not tag)
+        if not tag:
+            rows += [_real_row(ctx, seed) for seed in settings.seeds]
+    first = fleets[settings.fleet_config]
     upload = {"minutes": round(sum(r.duration_s for r in ctx.upload) / 60, 2), "stretches": len(ctx.upload),
               "before_s": FREE_BEFORE_S, "after_s": FREE_AFTER_S, "min_s": MIN_FREE_S}
     result = SimToRealResult(provenance=_provenance(ctx, first, started), upload=upload, residual=residual,

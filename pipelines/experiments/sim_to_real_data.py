@@ -130,6 +130,28 @@ def real_free_motion(train: Sequence[Recording], before_s: float = FREE_BEFORE_S
     return parts
 
 
+def _fit_errors(recordings: Sequence[Recording]) -> tuple[np.ndarray, np.ndarray]:
+    """Return (τ_MOB minus one Coulomb + viscous fit over the label-0 samples [n, 6] in Nm, label [n])."""
+    label = np.concatenate([np.asarray(r.collision, dtype=bool) for r in recordings])
+    r = np.concatenate([rec.tau_mob for rec in recordings]).astype(float)
+    v = np.concatenate([rec.dq for rec in recordings]).astype(float)
+    errors = np.empty_like(r)
+    for j in range(r.shape[1]):
+        a = np.c_[np.tanh(v[:, j] / 0.02), v[:, j], np.ones(len(v))]
+        coef = np.linalg.lstsq(a[~label], r[~label, j], rcond=None)[0]
+        errors[:, j] = r[:, j] - a @ coef
+    return errors, label
+
+
+def collision_contrast(recordings: Sequence[Recording]) -> tuple[list[float], list[float]]:
+    """Return per joint the p95 of |τ_MOB − friction fit| (Nm) in collisions and in free motion (label 0)."""
+    errors, label = _fit_errors(recordings)
+    if not label.any():
+        raise ValueError("no labelled collision sample to contrast with free motion")
+    return ([float(x) for x in np.percentile(np.abs(errors[label]), 95, axis=0)],
+            [float(x) for x in np.percentile(np.abs(errors[~label]), 95, axis=0)])
+
+
 def fitted_residual_std(recordings: Sequence[Recording]) -> list[float]:
     """Return per joint the std (Nm) of τ_MOB after one Coulomb + viscous fit over their label-0 samples."""
     free = np.concatenate([~np.asarray(r.collision, dtype=bool) for r in recordings])

@@ -35,8 +35,15 @@ def _cells(m: RealMetrics) -> list[str]:
     cells = [f"{m.missed}/{m.events}", _f(m.dd_median_ms), _f(m.dd_p95_ms), _f(m.fpn_per_hour),
              _f(m.fpn_per_hour_cf), _f(m.roc_auc, 3)]
     b = m.at_budget
-    cells += ["–"] * 3 if b is None else [f"{b.threshold:.4g}", f"{b.missed}/{m.events}", _f(b.dd_median_ms)]
-    return cells
+    if b is None:
+        return cells + ["–"] * 3
+    if not _within(b.fpn_per_hour):
+        return cells + [f"none ({_f(b.fpn_per_hour)}/h at {b.threshold:.7g})", "–", "–"]
+    return cells + [f"{b.threshold:.4g}", f"{b.missed}/{m.events}", _f(b.dd_median_ms)]
+
+
+def _within(fpn_per_hour: float | None) -> bool:
+    return fpn_per_hour is not None and fpn_per_hour <= BUDGET_PER_HOUR + 1e-9
 
 
 def _median(values: Sequence[float | None]) -> float | None:
@@ -47,7 +54,7 @@ def _median(values: Sequence[float | None]) -> float | None:
 def meets_goal(rows: Sequence[Row]) -> bool:
     """Return whether the seeds' median operating point at the false-alarm budget meets the issue's goal."""
     points = [r.real.at_budget for r in rows if r.real.at_budget is not None]
-    if not points:
+    if not points or not all(_within(p.fpn_per_hour) for p in points):
         return False
     events = rows[0].real.events
     missed = _median([p.missed for p in points])
@@ -71,7 +78,7 @@ def _summary(rows: Sequence[Row]) -> list[str]:
     for label in dict.fromkeys(r.label for r in rows):
         group = [r for r in rows if r.label == label]
         m = [r.real for r in group]
-        b = [x.at_budget for x in m if x.at_budget is not None]
+        b = [x.at_budget for x in m if x.at_budget is not None and _within(x.at_budget.fpn_per_hour)]
         cells = [label, str(len(group)), f"{_f(_median([x.missed for x in m]))}/{m[0].events}",
                  _f(_median([x.dd_median_ms for x in m])), _f(_median([x.fpn_per_hour for x in m])),
                  _f(_median([x.fpn_per_hour_cf for x in m])), _f(_median([x.roc_auc for x in m]), 3),
@@ -90,9 +97,17 @@ def _twin_table(rows: Sequence[Row]) -> list[str]:
     return out
 
 
+def _contrast(row: ResidualRow, j: int) -> str:
+    if row.p95_collision_nm is None or row.p95_free_nm is None:
+        return "–"
+    return f"{row.p95_collision_nm[j]:.0f} / {row.p95_free_nm[j]:.1f}"
+
+
 def _residual_table(rows: Sequence[ResidualRow]) -> list[str]:
-    out = ["| recordings | minutes | j1 | j2 | j3 | j4 | j5 | j6 |", "|---|---|---|---|---|---|---|---|"]
-    out += ["| " + " | ".join([r.name, f"{r.minutes:g}", *(f"{x:.2f}" for x in r.std_nm)]) + " |" for r in rows]
+    out = ["| recordings | free min | std j1 | j2 | j3 | j4 | j5 | j6 | p95 coll / free j1 | j2 | j3 |",
+           "|---|---|---|---|---|---|---|---|---|---|---|"]
+    out += ["| " + " | ".join([r.name, f"{r.minutes:g}", *(f"{x:.2f}" for x in r.std_nm),
+                               *(_contrast(r, j) for j in range(3))]) + " |" for r in rows]
     return out
 
 
@@ -126,7 +141,11 @@ def render_sim_to_real(result: SimToRealResult, notes: str = "") -> str:
     lines += _rows_table(result.rows)
     lines += ["", "## The same twin models on the twin sources' own test set (100 Hz)", ""]
     lines += _twin_table(result.rows)
-    lines += ["", "## Free-motion residual after a Coulomb + viscous fit (std, Nm)", ""]
+    lines += ["", "## The residual: twin sources vs the real arm (Nm)", "",
+              "τ_MOB (100 Hz, k0 = 20 /s) minus a Coulomb + viscous fit per joint (the computation of "
+              "../shared/tools/twin_vs_real.py): its std in free motion (twin: the train free-motion sessions; real: "
+              "the free stretches of each train log), and its p95 in collisions vs label-0 samples of the collision "
+              "recordings.", ""]
     lines += _residual_table(result.residual + result.matched_residual)
     lines += ["", *(_provenance(result))]
     if notes.strip():

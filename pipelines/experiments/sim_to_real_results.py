@@ -77,6 +77,8 @@ class ResidualRow(_Model):
     name: str
     minutes: float
     std_nm: list[float]
+    p95_collision_nm: list[float] | None = Field(None, description="p95 |τ_MOB − fit| in collisions, per joint")
+    p95_free_nm: list[float] | None = Field(None, description="the same in free motion (label 0)")
 
 
 class SimToRealProvenance(_Model):

@@ -133,7 +133,7 @@ def test_the_command_on_a_tiny_twin_renders_the_table(shared_dir, work, real_tra
     assert done.returncode == 0, done.stdout + done.stderr
     page = out.read_text()
     result = json.loads(out.with_suffix(".json").read_text())
-    assert [r["recipe"] for r in result["rows"]] == ["direct", "finetuned", "real"]
+    assert [r["recipe"] for r in result["rows"]] == ["direct", "finetuned", "finetuned-real-collisions", "real"]
     assert all(r["real"]["events"] == 277 and r["seed"] == 4 for r in result["rows"])
     assert "| direct transfer of the twin baseline | 4 | " in page
     assert "onset tolerance 200 ms" in page and "hand-written findings" in page
