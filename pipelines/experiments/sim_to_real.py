@@ -46,6 +46,7 @@ from pipelines.experiments.sim_to_real_data import (
     free_motion_parts,
     real_free_motion,
     twin_sources,
+    velocity_error_contrast,
 )
 from pipelines.experiments.sim_to_real_render import render_sim_to_real
 from pipelines.experiments.sim_to_real_results import (
@@ -187,8 +188,9 @@ def _finetune(ctx: _Context, baseline: Path, collisions: Sequence[Path], seed: i
     free = free_windows(ctx.upload, iv, scaler)
     pool = collision_windows([read_recording(p) for p in collisions], iv, scaler)
     mixture = mix(free, pool, ctx.s.collision_ratio, seed)
-    ctx.log(f"fine-tuning {baseline.name}: {len(free)} real free windows + {len(mixture) - len(free)} twin collision "
-            f"windows (r_col {ctx.s.collision_ratio:g})")
+    ctx.log(f"fine-tuning {baseline.name} into {folder.name}: {len(free)} real free windows + "
+            f"{len(mixture) - len(free)} collision windows of {len(collisions)} recording(s) "
+            f"(r_col {ctx.s.collision_ratio:g})")
     tmp = folder.with_name(f".{folder.name}.tmp-{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
     try:
@@ -237,12 +239,17 @@ def _real_row(ctx: _Context, seed: int) -> Row:
                model=str(folder), real=real)
 
 
+def _rounded(values: Sequence[float] | None, digits: int) -> list[float] | None:
+    return None if values is None else [round(x, digits) for x in values]
+
+
 def _residual_row(name: str, free: Sequence[Recording], labelled: Sequence[Recording]) -> ResidualRow:
     contrast = collision_contrast(labelled) if labelled else (None, None)
+    velocity = velocity_error_contrast(labelled) if labelled else (None, None)
     return ResidualRow(name=name, minutes=round(sum(r.duration_s for r in free) / 60, 2),
                        std_nm=[round(x, 3) for x in fitted_residual_std(free)],
-                       p95_collision_nm=None if contrast[0] is None else [round(x, 2) for x in contrast[0]],
-                       p95_free_nm=None if contrast[1] is None else [round(x, 2) for x in contrast[1]])
+                       p95_collision_nm=_rounded(contrast[0], 2), p95_free_nm=_rounded(contrast[1], 2),
+                       p95_dq_err_collision=_rounded(velocity[0], 5), p95_dq_err_free=_rounded(velocity[1], 5))
 
 
 def _residuals(ctx: _Context, sources: list[TwinSource], tag: str) -> list[ResidualRow]:

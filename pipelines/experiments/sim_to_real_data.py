@@ -152,6 +152,16 @@ def collision_contrast(recordings: Sequence[Recording]) -> tuple[list[float], li
             [float(x) for x in np.percentile(np.abs(errors[~label]), 95, axis=0)])
 
 
+def velocity_error_contrast(recordings: Sequence[Recording]) -> tuple[list[float], list[float]]:
+    """Return per joint the p95 of |q̇_d − q̇| (rad/s) in collisions and in free motion (label 0)."""
+    label = np.concatenate([np.asarray(r.collision, dtype=bool) for r in recordings])
+    error = np.abs(np.concatenate([r.dq_d.astype(float) - r.dq.astype(float) for r in recordings]))
+    if not label.any():
+        raise ValueError("no labelled collision sample to contrast with free motion")
+    return ([float(x) for x in np.percentile(error[label], 95, axis=0)],
+            [float(x) for x in np.percentile(error[~label], 95, axis=0)])
+
+
 def fitted_residual_std(recordings: Sequence[Recording]) -> list[float]:
     """Return per joint the std (Nm) of τ_MOB after one Coulomb + viscous fit over their label-0 samples."""
     free = np.concatenate([~np.asarray(r.collision, dtype=bool) for r in recordings])

@@ -103,11 +103,19 @@ def _contrast(row: ResidualRow, j: int) -> str:
     return f"{row.p95_collision_nm[j]:.0f} / {row.p95_free_nm[j]:.1f}"
 
 
+def _velocity(row: ResidualRow, j: int) -> str:
+    if row.p95_dq_err_collision is None or row.p95_dq_err_free is None:
+        return "–"
+    return f"{row.p95_dq_err_collision[j] * 1e3:.1f} / {row.p95_dq_err_free[j] * 1e3:.1f}"
+
+
 def _residual_table(rows: Sequence[ResidualRow]) -> list[str]:
-    out = ["| recordings | free min | std j1 | j2 | j3 | j4 | j5 | j6 | p95 coll / free j1 | j2 | j3 |",
-           "|---|---|---|---|---|---|---|---|---|---|---|"]
+    out = ["| recordings | free min | std j1 | j2 | j3 | j4 | j5 | j6 | p95 coll / free j1 | j2 | j3 "
+           "| p95 q̇ err coll / free j1 | j2 | j3 |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     out += ["| " + " | ".join([r.name, f"{r.minutes:g}", *(f"{x:.2f}" for x in r.std_nm),
-                               *(_contrast(r, j) for j in range(3))]) + " |" for r in rows]
+                               *(_contrast(r, j) for j in range(3)), *(_velocity(r, j) for j in range(3))]) + " |"
+            for r in rows]
     return out
 
 
@@ -145,7 +153,8 @@ def render_sim_to_real(result: SimToRealResult, notes: str = "") -> str:
               "τ_MOB (100 Hz, k0 = 20 /s) minus a Coulomb + viscous fit per joint (the computation of "
               "../shared/tools/twin_vs_real.py): its std in free motion (twin: the train free-motion sessions; real: "
               "the free stretches of each train log), and its p95 in collisions vs label-0 samples of the collision "
-              "recordings.", ""]
+              "recordings; last, the p95 velocity tracking error |q̇_d − q̇| (mrad/s) in collisions vs label 0: "
+              "what the Ver 4 input's tracking-error features see of a contact.", ""]
     lines += _residual_table(result.residual + result.matched_residual)
     lines += ["", *(_provenance(result))]
     if notes.strip():

@@ -79,6 +79,8 @@ class ResidualRow(_Model):
     std_nm: list[float]
     p95_collision_nm: list[float] | None = Field(None, description="p95 |τ_MOB − fit| in collisions, per joint")
     p95_free_nm: list[float] | None = Field(None, description="the same in free motion (label 0)")
+    p95_dq_err_collision: list[float] | None = Field(None, description="p95 |q̇_d − q̇| in collisions, rad/s")
+    p95_dq_err_free: list[float] | None = Field(None, description="the same in free motion (label 0), rad/s")
 
 
 class SimToRealProvenance(_Model):
