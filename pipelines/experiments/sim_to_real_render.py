@@ -39,7 +39,7 @@ def _cells(m: RealMetrics) -> list[str]:
         return cells + ["–"] * 3
     if not _within(b.fpn_per_hour):
         return cells + [f"none ({_f(b.fpn_per_hour)}/h at {b.threshold:.7g})", "–", "–"]
-    return cells + [f"{b.threshold:.4g}", f"{b.missed}/{m.events}", _f(b.dd_median_ms)]
+    return cells + [f"{b.threshold:.6g}", f"{b.missed}/{m.events}", _f(b.dd_median_ms)]
 
 
 def _within(fpn_per_hour: float | None) -> bool:
@@ -141,8 +141,9 @@ def render_sim_to_real(result: SimToRealResult, notes: str = "") -> str:
              f"operating point at an equal false-alarm rate (lowest threshold with ≤ {BUDGET_PER_HOUR:g} FPn/h, "
              "chosen on these logs: a ranking comparison, not a shipped threshold).", "",
              f"The real unit's upload (free motion only): {u['minutes']:g} min in {u['stretches']:g} stretches of the "
-             f"real train split (clear of every labelled run by {u['before_s']:g} s before and {u['after_s']:g} s "
-             "after, each ≥ 1 s) plus joint_free_log3.", "", "## Per recipe (median over seeds)", ""]
+             f"real train split: the collision-free stretches of tool5kg_log1–6 (clear of every labelled run by "
+             f"{u['before_s']:g} s before and {u['after_s']:g} s after, each ≥ {u['min_s']:g} s) and the whole "
+             "joint_free_log3.", "", "## Per recipe (median over seeds)", ""]
     lines += _summary(result.rows)
     lines += ["", f"Goal (issue 22): at ≤ {BUDGET_PER_HOUR:g} FPn/h, DF ≤ {GOAL_DF * 100:g} % and median DD ≤ "
               f"{GOAL_DD_MS:g} ms.", "", "## Per seed", ""]
