@@ -30,6 +30,7 @@ from registry.home import resolve_home
 
 log = logging.getLogger(__name__)
 RECOVER_EVERY_S = 5.0
+WAITING_EVERY_S = 1.0  # how often the queued jobs' places are checked and, when changed, told
 TERMINAL = ("published", "rejected", "failed")
 INSPECTABLE = ("collision_spike", "labels_in_free_motion")  # rejected uploads whose friction still tells
 
@@ -118,11 +119,12 @@ class FleetService:
 
     def __init__(self, session: zenoh.Session, config: Any, home: Path) -> None:
         from fleet.service.jobs import JobQueue
-        from fleet.service.pool import WorkerPool
+        from fleet.service.pool import make_executor
 
         self.session, self.config, self.home = session, config, home
         checks = UploadChecks(config, home)
-        self.pool = WorkerPool(config, progress=self._progress_event)
+        self.pool = make_executor(config, progress=self._progress_event)
+        self._told: dict[str, str] = {}  # job id -> the waiting message last put
         self._queue = lambda: JobQueue(config.db_path(), lease_s=config.lease_s)  # one per thread: sqlite
         self.desk = OfferDesk(session, on_ack=self._on_ack)
         self.intake = Intake(session, service_root(home), check_unit=checks.check_unit, validate=checks.validate,
@@ -137,11 +139,14 @@ class FleetService:
         log.info("fleet service %s ready (re-queued %d jobs)", self.config.name, len(requeued))
         print(f"fleet service {self.config.name} ready", flush=True)
         self._reoffer_published()
-        last_recover = time.monotonic()
+        last_recover = last_waiting = time.monotonic()
         try:
             while not stop.wait(0.2):
                 for outcome in self.pool.poll():
                     self._finished(outcome)
+                if time.monotonic() - last_waiting > WAITING_EVERY_S:
+                    self._tell_waiting()
+                    last_waiting = time.monotonic()
                 if time.monotonic() - last_recover > RECOVER_EVERY_S:
                     self.pool.renew_leases()
                     self.pool.recover()
@@ -187,6 +192,24 @@ class FleetService:
         for serial, (_, ref) in latest.items():
             self._offer(serial, ref)
 
+    def _tell_waiting(self) -> None:
+        """Put a `queued`/`waiting` progress event for each queued job whose place in the queue changed: a
+        unit whose job waits for a worker sees where it stands, not silence."""
+        jobs = self._queue()
+        try:
+            places, running = jobs.waiting(), jobs.running_count()
+        finally:
+            jobs.close()
+        told = {}
+        for place in places:
+            message = waiting_message(place, running, self.config.workers)
+            told[place.job_id] = message
+            if self._told.get(place.job_id) != message:
+                put_reliable(self.session, keys.job_progress(place.job_id),
+                             JobProgress(job_id=place.job_id, state="queued", step="waiting", fraction=0.0,
+                                         message=message))
+        self._told = told
+
     def _progress_event(self, event: Any) -> None:
         put_reliable(self.session, keys.job_progress(event.job_id),
                      JobProgress(job_id=event.job_id, state=event.state, step=event.step,
@@ -200,8 +223,12 @@ class FleetService:
             jobs.close()
         info = job.info
         done = job.state in TERMINAL
+        message = str(info.get("summary") or info.get("error") or "")
+        if job.state == "queued":
+            return JobProgress(job_id=job_id, state="queued", step="waiting", fraction=0.0,
+                               message=self._told.get(job_id, "waiting for a worker"))
         return JobProgress(job_id=job_id, state=job.state, step="done" if done else job.state,
-                           fraction=1.0 if done else 0.0, message=str(info.get("summary") or info.get("error") or ""),
+                           fraction=1.0 if done else 0.0, message=message,
                            reasons=[str(r) for r in info.get("reasons") or []], model=info.get("model"))
 
     def _on_progress_query(self, query: zenoh.Query) -> None:
@@ -214,6 +241,12 @@ class FleetService:
     def _on_ack(self, ack: ModelAck) -> None:
         log.info("unit %s acknowledged %s:%d installed=%s (%s)", ack.serial, "model", ack.version, ack.installed,
                  ack.reason)
+
+
+def waiting_message(place: Any, running: int, workers: int) -> str:
+    """Say where a queued job stands, for its unit: its place in the queue and why it waits."""
+    why = "its unit's previous job runs first" if place.unit_busy else f"{running} of {workers} workers busy"
+    return f"waiting for a worker: {place.position} of {place.waiting} in the queue ({why})"
 
 
 def serve(config_path: Path | None, *, home: Path | None = None, endpoint: str | None = None,

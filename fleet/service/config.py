@@ -54,7 +54,11 @@ class ServiceConfig(BaseModel):
     source_collisions: list[Path] = Field(min_length=1, description="source-unit collision recordings")
     gates: Path | None = Field(None, description="gate file; None: the packaged default gates")
     known_serials: list[str] | None = Field(None, description="units the fleet expects; None: any serial")
-    workers: int = Field(1, ge=1, description="fine-tune jobs at once (local process pool)")
+    workers: int = Field(1, ge=1, description="fine-tune jobs at once (local processes or Ray tasks)")
+    executor: Literal["local", "ray"] = Field("local", description="where jobs run: a local process pool, or "
+                                              "Ray tasks (pip install 'cobot-fleet[plant]')")
+    ray_address: str | None = Field(None, description="Ray cluster to join ('auto', 'ray://head:10001'); "
+                                    "None: a Ray instance started on this machine")
     lease_s: float = Field(60.0, gt=0, description="a worker's claim on a job lapses after this without heartbeat")
     max_attempts: int = Field(3, ge=1, description="a job that killed this many workers is failed")
     publish_alias: str = Field("candidate", description="alias set on a published unit model")

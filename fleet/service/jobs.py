@@ -9,6 +9,11 @@ by a dead worker (its pid gone on this host, or its lease expired) back in the q
 transition by a worker that no longer holds the lease is refused, so a job re-run after a crash
 completes exactly once. `submit()` is idempotent per upload sha256: the same upload never makes two
 jobs. The same database keeps the uploads the intake saw (accepted or rejected, with the code).
+
+Claims are fair across units: a unit runs one job at a time, and among the units with a job waiting
+the one served longest ago (a unit never served before any other) goes first, its oldest job first; so a
+unit that uploads ten sessions at once cannot hold the pool while another unit waits. `waiting()` lists
+the queued jobs in that order, which the service tells each waiting unit as its place in the queue.
 """
 
 from __future__ import annotations
@@ -38,6 +43,18 @@ TRANSITIONS: dict[str, frozenset[str]] = {
     "gated": frozenset({"published", "rejected", "failed"}),
 }
 DEFAULT_LEASE_S = 60.0
+#: Queued jobs in claim order: units with a job running or gated last (`busy`), then the unit served
+#: longest ago (never served: first), then the oldest job. `claim()` takes the first row that is not busy.
+_FAIR_ORDER = """
+WITH served AS (
+    SELECT j.serial, MAX(e.at) AS last_claim FROM job_events e JOIN jobs j ON j.job_id = e.job_id
+    WHERE e.to_state = 'running' GROUP BY j.serial),
+busy AS (SELECT DISTINCT serial FROM jobs WHERE state IN ('running', 'gated'))
+SELECT q.job_id, q.serial, (q.serial IN (SELECT serial FROM busy)) AS busy
+FROM jobs q LEFT JOIN served s ON s.serial = q.serial
+WHERE q.state = 'queued'
+ORDER BY busy, s.last_claim IS NOT NULL, s.last_claim, q.created_at, q.job_id
+"""
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS jobs (
@@ -55,6 +72,7 @@ CREATE TABLE IF NOT EXISTS jobs (
     info_json TEXT NOT NULL DEFAULT '{}'
 );
 CREATE INDEX IF NOT EXISTS jobs_by_state ON jobs (state, created_at);
+CREATE INDEX IF NOT EXISTS jobs_by_serial ON jobs (serial, state);
 CREATE TABLE IF NOT EXISTS job_events (
     id INTEGER PRIMARY KEY AUTOINCREMENT,
     job_id TEXT NOT NULL REFERENCES jobs (job_id),
@@ -64,6 +82,7 @@ CREATE TABLE IF NOT EXISTS job_events (
     worker TEXT,
     info_json TEXT NOT NULL DEFAULT '{}'
 );
+CREATE INDEX IF NOT EXISTS job_events_by_state ON job_events (to_state, job_id);
 CREATE TABLE IF NOT EXISTS uploads (
     id INTEGER PRIMARY KEY AUTOINCREMENT,
     serial TEXT NOT NULL,
@@ -109,6 +128,16 @@ class JobEvent(BaseModel):
     to_state: str
     worker: str | None
     info: dict[str, Any]
+
+
+class QueuePlace(BaseModel):
+    """Where one queued job stands: its place in the claim order among all the jobs waiting."""
+
+    job_id: str
+    serial: str
+    position: int = Field(ge=1, description="1: the next job a free worker takes")
+    waiting: int = Field(ge=1, description="jobs queued in all")
+    unit_busy: bool = Field(description="its unit has a job running: it waits for that one first")
 
 
 class UploadRecord(BaseModel):
@@ -202,12 +231,14 @@ class JobQueue:
         return job_id
 
     def claim(self, worker: str | None = None) -> Job | None:
-        """Take the oldest queued job for `worker` (default: this process) under a lease; None when none waits."""
+        """Take the next job in fair order (module doc) for `worker` (default: this process) under a lease.
+
+        None when no job waits, or every waiting job belongs to a unit that has one running already.
+        """
         worker = worker or worker_id()
         now = time.time()
         with self._write() as conn:
-            row = conn.execute("SELECT job_id FROM jobs WHERE state = 'queued' ORDER BY created_at, job_id LIMIT 1"
-                               ).fetchone()
+            row = next((r for r in conn.execute(_FAIR_ORDER).fetchall() if not r["busy"]), None)
             if row is None:
                 return None
             conn.execute("UPDATE jobs SET state = 'running', worker = ?, lease_until = ?, attempts = attempts + 1,"
@@ -273,6 +304,16 @@ class JobQueue:
             state = "failed" if row["attempts"] >= max_attempts else "queued"
             _set_state(conn, row, state, now, {"error" if state == "failed" else "released": reason})
         return state  # type: ignore[return-value]
+
+    def waiting(self) -> builtins.list[QueuePlace]:
+        """Return every queued job's place in the fair claim order (1 = claimed next), with the count waiting."""
+        rows = self.conn.execute(_FAIR_ORDER).fetchall()
+        return [QueuePlace(job_id=r["job_id"], serial=r["serial"], position=i, waiting=len(rows),
+                           unit_busy=bool(r["busy"])) for i, r in enumerate(rows, start=1)]
+
+    def running_count(self) -> int:
+        """Return how many jobs a worker holds now (running or gated)."""
+        return int(self.conn.execute("SELECT COUNT(*) FROM jobs WHERE state IN ('running', 'gated')").fetchone()[0])
 
     def get(self, job_id: str) -> Job:
         """Return one job; raise JobQueueError when there is none with that id."""

@@ -206,6 +206,15 @@ def published_for_upload(registry: Any, serial: str, upload: Path) -> Any:
     return None
 
 
+def record_outcome(queue: JobQueue, worker: str, outcome: JobOutcome) -> None:
+    """Record the end of a job that ran without the queue (a Ray task on another machine): gated when its
+    gates ran, then its end state; raise JobQueueError when `worker` no longer holds the job."""
+    if outcome.accepted is not None:
+        _move(queue, outcome.job_id, "gated", worker, accepted=outcome.accepted, summary=outcome.summary,
+              reasons=outcome.reasons, job_dir=str(outcome.job_dir))
+    _finish(queue, worker, outcome)
+
+
 def _move(queue: JobQueue | None, job_id: str, state: JobState, worker: str | None, **info: Any) -> None:
     if queue is not None:
         queue.transition(job_id, state, worker=worker, **info)

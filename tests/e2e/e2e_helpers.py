@@ -114,3 +114,38 @@ def write_service_config(tiny: TinyFleet, home: Path, **overrides: object) -> Pa
     path = home / "service.toml"
     path.write_text(tomli_w.dumps(config))
     return path
+
+
+# --- a Zenoh router in its own process (deploy/zenoh/router.json5), to kill and start again -----------
+_ROUTER = """
+import sys, time, zenoh
+from fleet.transport.session import build_config
+session = zenoh.open(build_config("router", listen=[sys.argv[1]]))
+print("router ready", flush=True)
+time.sleep(float(sys.argv[2]))
+"""
+
+
+class RouterProcess:
+    """A router-mode zenoh session (deploy/zenoh/router.json5) listening on `endpoint`, in a subprocess."""
+
+    def __init__(self, endpoint: str, lifetime_s: float = 300.0) -> None:
+        self.endpoint, self.lifetime_s = endpoint, lifetime_s
+        self.proc: subprocess.Popen[str] | None = None
+
+    def start(self, timeout_s: float = 20.0) -> RouterProcess:
+        self.proc = subprocess.Popen([sys.executable, "-c", _ROUTER, self.endpoint, str(self.lifetime_s)], cwd=REPO,
+                                     env={**os.environ, "PYTHONPATH": str(REPO)}, stdout=subprocess.PIPE, text=True)
+        ready = threading.Event()
+        threading.Thread(target=lambda: self.proc.stdout.readline() and ready.set(), daemon=True).start()
+        if not ready.wait(timeout_s):
+            self.kill()
+            raise RuntimeError(f"router on {self.endpoint} did not start in {timeout_s:.0f} s")
+        return self
+
+    def kill(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(10)
+        if self.proc is not None and self.proc.stdout is not None:
+            self.proc.stdout.close()

@@ -171,3 +171,44 @@ def test_a_database_from_a_newer_build_is_refused(tmp_path: Path):
     conn.close()
     with pytest.raises(JobQueueError, match="newer than this build"):
         JobQueue(db).list()
+
+
+def _finish(queue: JobQueue, job_id: str, worker: str) -> None:
+    queue.transition(job_id, "gated", worker=worker, accepted=False)
+    queue.transition(job_id, "rejected", worker=worker)
+
+
+def test_a_unit_runs_one_job_at_a_time_and_units_take_turns(queue: JobQueue):
+    # unit A uploads three sessions at once, then B and C one each: A must not hold the pool
+    a = [queue.submit("SN-A", f"/u/a{i}.parquet", sha(10 + i)) for i in range(3)]
+    b = queue.submit("SN-B", "/u/b.parquet", sha(20))
+    c = queue.submit("SN-C", "/u/c.parquet", sha(30))
+    first, second = queue.claim("w1"), queue.claim("w2")
+    assert (first.job_id, second.job_id) == (a[0], b)  # A's second job waits for its first
+    assert [(p.job_id, p.position, p.unit_busy) for p in queue.waiting()] == [(c, 1, False), (a[1], 2, True),
+                                                                             (a[2], 3, True)]
+    _finish(queue, a[0], "w1")
+    order = [queue.claim("w1").job_id]
+    _finish(queue, b, "w2")
+    _finish(queue, order[0], "w1")
+    while (job := queue.claim("w1")) is not None:
+        order.append(job.job_id)
+        _finish(queue, job.job_id, "w1")
+    assert order == [c, a[1], a[2]]  # C (never served) before A's second; then A alone
+    assert queue.waiting() == [] and queue.running_count() == 0
+
+
+def test_the_unit_served_longest_ago_goes_first(queue: JobQueue):
+    a1 = queue.submit("SN-A", "/u/a1.parquet", sha(1))
+    b1 = queue.submit("SN-B", "/u/b1.parquet", sha(2))
+    served = []
+    for _ in range(2):
+        job = queue.claim("w")
+        served.append(job.job_id)
+        _finish(queue, job.job_id, "w")
+    a2 = queue.submit("SN-A", "/u/a2.parquet", sha(3))
+    b2 = queue.submit("SN-B", "/u/b2.parquet", sha(4))
+    places = queue.waiting()
+    assert served == [a1, b1]
+    assert [(p.job_id, p.position, p.waiting) for p in places] == [(a2, 1, 2), (b2, 2, 2)]  # A was served first
+    assert queue.claim("w").job_id == a2
