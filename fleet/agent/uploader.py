@@ -1,9 +1,10 @@
 """Upload one recording to the fleet service over Zenoh, resuming where the service stopped.
 
 The unit puts the manifest, asks the service's status queryable which chunks it holds, sends the missing
-ones, commits once all are held and waits for the IntakeVerdict. When the service does not answer (down,
-restarting, unreachable) it retries with bounded exponential backoff; a restarted service reports the
-chunks it kept on disk, so only the rest is sent again.
+ones, commits once all are held and waits for the IntakeVerdict. While the service takes other units'
+uploads first (status not `admitted`), the unit waits its turn and reports its place (`waiting` events).
+When the service does not answer (down, restarting, unreachable) it retries with bounded exponential
+backoff; a restarted service reports the chunks it kept on disk, so only the rest is sent again.
 """
 
 from __future__ import annotations
@@ -82,9 +83,10 @@ class Uploader:
 
     def __init__(self, session: zenoh.Session, path: Path, manifest: UploadManifest, *,
                  query_timeout_s: float = 2.0, resend_after_s: float = 2.0, backoff: Backoff | None = None,
-                 send_chunk: SendChunk = _put_chunk, on_event: Callable[[str, dict], None] | None = None) -> None:
+                 send_chunk: SendChunk = _put_chunk, on_event: Callable[[str, dict], None] | None = None,
+                 wait_poll_s: float = 0.25) -> None:
         self.session, self.path, self.manifest = session, Path(path), manifest
-        self.query_timeout_s, self.resend_after_s = query_timeout_s, resend_after_s
+        self.query_timeout_s, self.resend_after_s, self.wait_poll_s = query_timeout_s, resend_after_s, wait_poll_s
         self.backoff = backoff or Backoff()
         self.send_chunk, self.on_event = send_chunk, on_event or (lambda kind, info: None)
         self._verdicts: queue.Queue[IntakeVerdict] = queue.Queue()
@@ -138,6 +140,8 @@ class Uploader:
                              UploadCommit(serial=m.serial, session=m.session, sha256=m.sha256))
                 self.on_event("commit", {})
                 verdict = self._take_verdict(min(1.0, max(0.0, deadline - time.monotonic())))
+            elif not status.admitted:
+                self._wait_turn(status.position)
             else:
                 self._send_missing(status, deadline)
             if verdict is not None:
@@ -161,6 +165,12 @@ class Uploader:
                 except MessageError:
                     continue
         return None
+
+    def _wait_turn(self, position: int) -> None:
+        """The service takes other uploads first: say where this one stands, wait, ask again."""
+        self.on_event("waiting", {"position": position})
+        time.sleep(self.wait_poll_s)
+        self._last_progress = time.monotonic()  # waiting is not a stall: nothing was sent to go missing
 
     def _send_missing(self, status: ChunkStatus, deadline: float) -> None:
         now = time.monotonic()

@@ -22,6 +22,7 @@ from typing import Any, Protocol
 
 import zenoh
 
+from fleet.service.admission import DEFAULT_LIMIT, Admission
 from fleet.service.uploads import UploadRecord, UploadStore
 from fleet.transport import keys
 from fleet.transport.chunks import put_reliable
@@ -86,12 +87,16 @@ class Intake:
     `check_unit(manifest)` runs when a manifest arrives (e.g. unknown serial), `validate(path, manifest)`
     after assembly (content checks), `on_accepted(upload)` queues the job and returns the verdict's extra
     fields (`job_id`, `health`), `on_verdict(manifest, verdict)` records every verdict the intake sends.
+    At most `max_sending` uploads are admitted to send chunks at once (`fleet.service.admission`); the
+    others' status says where they wait, which keeps the service's memory flat in the number of units.
     """
 
     def __init__(self, session: zenoh.Session, root: Path, *, validate: Validate | None = None,
                  check_unit: KnownSerial | None = None, on_accepted: OnAccepted | None = None,
-                 on_verdict: OnVerdict | None = None, commit_workers: int = 2, write_workers: int = 2) -> None:
+                 on_verdict: OnVerdict | None = None, commit_workers: int = 2, write_workers: int = 2,
+                 max_sending: int = DEFAULT_LIMIT) -> None:
         self.session, self.store = session, UploadStore(root)
+        self.admission = Admission(max_sending)
         self.validate, self.check_unit, self.on_accepted = validate, check_unit, on_accepted
         self.on_verdict = on_verdict
         self._commits = ThreadPoolExecutor(commit_workers, thread_name_prefix="intake-commit")
@@ -197,6 +202,7 @@ class Intake:
             self._count("orphans")
             return
         index = int(index_text)
+        self.admission.touch((serial, session))
         with self._lock:
             duplicate = index in record.held or (serial, session, index) in self._inflight
             if not duplicate:
@@ -237,6 +243,8 @@ class Intake:
         record = self.store.get(serial, session)
         if record is None or commit.sha256 != record.manifest.sha256:
             return  # the unit asks status next and sees what is missing
+        if record.complete:
+            self.admission.release((serial, session))
         if record.verdict is not None:
             self._reply(serial, session, record.verdict)
             return
@@ -252,9 +260,13 @@ class Intake:
         try:
             serial, session, _ = keys.parse_upload_key(str(query.key_expr))
             record = self.store.get(serial, session)
+            position = 0
+            if record is not None and record.state == "receiving" and not record.complete:
+                position = self.admission.ask((serial, session))
             status = ChunkStatus(known=False) if record is None else ChunkStatus(
                 held=sorted(record.held), corrupt=self.store.take_corrupt(record),
-                committed=record.state != "receiving", verdict=record.verdict)
+                committed=record.state != "receiving", verdict=record.verdict, admitted=position == 0,
+                position=position)
             query.reply(query.key_expr, status.to_bytes())
         except Exception:
             log.exception("intake: status query %s failed", query.key_expr)
@@ -295,6 +307,7 @@ class Intake:
 
     def _finish(self, record: UploadRecord, verdict: IntakeVerdict) -> None:
         m = record.manifest
+        self.admission.release((m.serial, m.session))
         self.store.set_state(record, "accepted" if verdict.accepted else "rejected", verdict)
         self.store.discard_partial(record)
         self._announce(m, verdict)

@@ -99,6 +99,14 @@ class ChunkStatus(Message):
     corrupt: list[int] = Field(default_factory=list)
     committed: bool = False
     verdict: IntakeVerdict | None = None
+    admitted: bool = Field(True, description="False: the service takes other uploads first; send nothing yet")
+    position: int = Field(0, ge=0, description="when not admitted: the upload's place among those waiting (1: next)")
+
+    def to_bytes(self) -> bytes:
+        """Serialize as UTF-8 JSON; an admitted status leaves `admitted` and `position` out, as units of an
+        older build expect (they refuse a status telling them to wait, back off and ask again)."""
+        exclude = {"admitted", "position"} if self.admitted else None
+        return self.model_dump_json(exclude=exclude).encode()
 
 
 class UploadCommit(Message):

@@ -56,9 +56,15 @@ def test_twenty_units_upload_at_once_and_every_file_arrives_byte_identical(tmp_p
     service = ServiceProcess(home, endpoint).start()
     files = [random_file(tmp_path / f"unit{i}.parquet", 6 * CHUNK + 97 * i, seed=100 + i) for i in range(20)]
     sessions = [open_unit_session(endpoint) for _ in files]
+    places: dict[int, list[int]] = {}
+
+    def note_waiting(unit: int, kind: str, info: dict) -> None:
+        if kind == "waiting":
+            places.setdefault(unit, []).append(info["position"])
+
     try:
         started = time.monotonic()
-        results = _upload_all(sessions, files, "eol")
+        results = _upload_all(sessions, files, "eol", on_event=note_waiting)
         seconds = time.monotonic() - started
     finally:
         for session in sessions:
@@ -66,8 +72,11 @@ def test_twenty_units_upload_at_once_and_every_file_arrives_byte_identical(tmp_p
         service.stop()
     total = sum(f.stat().st_size for f in files)
     print(f"\n20 units at once: {total / 1e6:.1f} MB in {seconds:.1f} s, "
-          f"{sum(r.chunks_resent for r in results)} chunks resent")
+          f"{sum(r.chunks_resent for r in results)} chunks resent; {len(places)} units waited their turn "
+          f"(places seen up to {max((max(p) for p in places.values()), default=0)})")
     assert [(r.verdict.accepted, r.verdict.code) for r in results] == [(True, "accepted")] * 20
+    # at most 4 send at once (the intake's default): the others were told their place, and moved up
+    assert len(places) >= 20 - 4 and all(p == sorted(p, reverse=True) for p in places.values())
     for i, src in enumerate(files):
         assert _assembled(home / "service", f"UR5-{i:04d}", "eol", src.name).read_bytes() == src.read_bytes()
     assert not list((home / "service" / "uploads").rglob("*.partial"))  # nothing half-written left

@@ -83,3 +83,11 @@ def _code(payload: bytes) -> str:
     with pytest.raises(MessageError) as err:
         parse_message(UploadManifest, payload)
     return err.value.code
+
+
+def test_an_admitted_chunk_status_reads_as_before_and_a_waiting_one_says_its_place():
+    admitted = ChunkStatus(held=[0, 1])
+    assert json.loads(admitted.to_bytes()) == {"schema_version": 1, "known": True, "held": [0, 1], "corrupt": [],
+                                               "committed": False, "verdict": None}
+    waiting = parse_message(ChunkStatus, ChunkStatus(admitted=False, position=3).to_bytes())
+    assert (waiting.admitted, waiting.position) == (False, 3)
