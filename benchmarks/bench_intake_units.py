@@ -8,7 +8,7 @@ accepted byte-identical (whole-file sha256 at the service), and the service's pe
 flat in the number of units: chunks go to disk as they come, at most a fixed number in memory. The
 baseline, in the same run, is a plain zenoh put of the same chunks to a counting subscriber.
 
-    .venv/bin/python benchmarks/bench_intake_units.py [--units 1 5 20] [--unit-mib 8]
+    .venv/bin/python benchmarks/bench_intake_units.py [--units 1 5 20] [--unit-mib 32]
 """
 
 from __future__ import annotations
@@ -57,7 +57,7 @@ def one_case(root: Path, files: list[Path]) -> dict[str, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--units", type=int, nargs="+", default=[1, 5, 20], help="units uploading at once")
-    parser.add_argument("--unit-mib", type=int, default=8, help="size of each unit's upload (MiB)")
+    parser.add_argument("--unit-mib", type=int, default=32, help="size of each unit's upload (MiB)")
     args = parser.parse_args()
     rng = np.random.default_rng(0)
     with tempfile.TemporaryDirectory(prefix="bench_intake_units_") as tmp:

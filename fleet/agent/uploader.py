@@ -84,7 +84,7 @@ class Uploader:
     def __init__(self, session: zenoh.Session, path: Path, manifest: UploadManifest, *,
                  query_timeout_s: float = 2.0, resend_after_s: float = 2.0, backoff: Backoff | None = None,
                  send_chunk: SendChunk = _put_chunk, on_event: Callable[[str, dict], None] | None = None,
-                 wait_poll_s: float = 0.25) -> None:
+                 wait_poll_s: float = 0.1) -> None:
         self.session, self.path, self.manifest = session, Path(path), manifest
         self.query_timeout_s, self.resend_after_s, self.wait_poll_s = query_timeout_s, resend_after_s, wait_poll_s
         self.backoff = backoff or Backoff()
