@@ -128,7 +128,8 @@ class FleetService:
         self._queue = lambda: JobQueue(config.db_path(), lease_s=config.lease_s)  # one per thread: sqlite
         self.desk = OfferDesk(session, on_ack=self._on_ack)
         self.intake = Intake(session, service_root(home), check_unit=checks.check_unit, validate=checks.validate,
-                             on_accepted=checks.accept, on_verdict=checks.record)
+                             on_accepted=checks.accept, on_verdict=checks.record,
+                             max_sending=config.max_sending_uploads)
         self._progress_q = session.declare_queryable(f"{keys.PREFIX}/jobs/*/progress", self._on_progress_query)
         self._token = session.liveliness().declare_token(keys.alive_service(config.name))
 

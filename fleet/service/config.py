@@ -59,6 +59,8 @@ class ServiceConfig(BaseModel):
                                               "Ray tasks (pip install 'cobot-fleet[plant]')")
     ray_address: str | None = Field(None, description="Ray cluster to join ('auto', 'ray://head:10001'); "
                                     "None: a Ray instance started on this machine")
+    max_sending_uploads: int = Field(4, ge=1, description="uploads that send chunks at once; the others wait "
+                                     "their turn (fleet.service.admission)")
     lease_s: float = Field(60.0, gt=0, description="a worker's claim on a job lapses after this without heartbeat")
     max_attempts: int = Field(3, ge=1, description="a job that killed this many workers is failed")
     publish_alias: str = Field("candidate", description="alias set on a published unit model")
