@@ -48,6 +48,15 @@ def _init_child(progress_queue: Any, parent_pid: int) -> None:
     _child_progress = progress_queue
 
 
+def run_configured(job: Job, config: ServiceConfig, *, progress: ProgressCallback | None,
+                   queue: JobQueue | None = None, worker: str | None = None) -> JobOutcome:
+    """Run one claimed job with everything the service config says (every executor runs jobs through this)."""
+    return run_job(job, home=config.resolved_home(), baseline_ref=config.baseline_ref,
+                   source_collisions=config.source_collisions, gates=config.gates, progress=progress,
+                   baseline_dir=config.baseline_dir, params=config.job, queue=queue, worker=worker,
+                   actor=config.name, alias=config.publish_alias)
+
+
 def _run_in_child(job_json: str, config_json: str, worker: str) -> JobOutcome:
     """Run one job in a pool process (its progress goes back through the pool's queue)."""
     config = ServiceConfig.model_validate_json(config_json)
@@ -59,10 +68,7 @@ def _run_in_child(job_json: str, config_json: str, worker: str) -> JobOutcome:
             _child_progress.put(event.model_dump_json())
 
     try:
-        return run_job(job, home=config.resolved_home(), baseline_ref=config.baseline_ref,
-                       source_collisions=config.source_collisions, gates=config.gates, progress=progress,
-                       baseline_dir=config.baseline_dir, params=config.job, queue=jobs, worker=worker,
-                       actor=config.name, alias=config.publish_alias)
+        return run_configured(job, config, progress=progress, queue=jobs, worker=worker)
     finally:
         jobs.close()
 

@@ -21,8 +21,8 @@ from typing import Any
 
 from fleet.service.config import ServiceConfig
 from fleet.service.jobs import Job, JobQueueError
-from fleet.service.pool import JobExecutor
-from fleet.service.worker import JobOutcome, ProgressCallback, ProgressEvent, record_outcome, run_job
+from fleet.service.pool import JobExecutor, run_configured
+from fleet.service.worker import JobOutcome, ProgressCallback, ProgressEvent, record_outcome
 
 log = logging.getLogger(__name__)
 PACKAGE_ROOT = Path(__file__).resolve().parents[2]  # the folder that holds fleet/, pipelines/, registry/
@@ -68,11 +68,7 @@ def run_in_ray(job_json: str, config_json: str, progress_queue: Any) -> str:
     def progress(event: ProgressEvent) -> None:
         progress_queue.put(event.model_dump_json())
 
-    outcome = run_job(job, home=config.resolved_home(), baseline_ref=config.baseline_ref,
-                      source_collisions=config.source_collisions, gates=config.gates, progress=progress,
-                      baseline_dir=config.baseline_dir, params=config.job, actor=config.name,
-                      alias=config.publish_alias)
-    return outcome.model_dump_json()
+    return run_configured(job, config, progress=progress).model_dump_json()
 
 
 class RayPool(JobExecutor):
