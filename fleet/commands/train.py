@@ -23,6 +23,18 @@ def train_cmd(
     batch_size: int | None = typer.Option(None, "--batch-size", min=2, help="override the preset's batch"),
     lr: float | None = typer.Option(None, "--lr", help="override the preset's learning rate"),
     threads: int = typer.Option(2, "--threads", min=1, help="torch CPU threads"),
+    val_fraction: float | None = typer.Option(None, "--val-fraction", min=0.0, max=0.99,
+                                              help="last share of each recording held out for the best "
+                                              "checkpoint (default 0.15; 0 = train on all, last epoch)"),
+    onset_ignore_ms: float | None = typer.Option(None, "--onset-ignore-ms", min=0.0,
+                                                 help="leave out training windows this long after a labelled "
+                                                 "onset (hand-switch labels rise before the torque)"),
+    scaler_quantile: float | None = typer.Option(None, "--scaler-quantile", min=0.0, max=0.49,
+                                                 help="scale inputs on these quantiles, not min/max"),
+    mob_policy: str = typer.Option("budget", "--mob-policy",
+                                   help="mob thresholds: budget (k·σ for ≤ --mob-fp-budget FPn/h on the "
+                                   "training free motion), ksigma (best training event F1) or paper"),
+    mob_fp_budget: float = typer.Option(30.0, "--mob-fp-budget", min=0.1, help="false alarms per free hour"),
     export: bool = typer.Option(False, "--export", help="also write OUT/model.onnx (signed-artifact format)"),
     publish: str | None = typer.Option(None, "--publish", metavar="NAME",
                                        help="export and publish as the next version of baseline NAME"),
@@ -45,7 +57,13 @@ def train_cmd(
         raise fail(f"--detector: unknown detector {detector!r}; known: {', '.join(sorted(known))}")
     options: dict[str, object] = {}
     if issubclass(known[detector], NeuralDetector):
-        options = {"preset": preset, "batch_size": batch_size, "lr": lr, "num_threads": threads}
+        options = {"preset": preset, "batch_size": batch_size, "lr": lr, "num_threads": threads,
+                   "val_fraction": val_fraction, "onset_ignore_ms": onset_ignore_ms,
+                   "scaler_quantile": scaler_quantile}
+    elif detector == "mob":
+        if mob_policy not in ("budget", "ksigma", "paper"):
+            raise fail(f"--mob-policy: unknown policy {mob_policy!r}; use budget, ksigma or paper")
+        options = {"policy": mob_policy, "fp_budget_per_h": mob_fp_budget}
     with user_errors(RecordingError, FeatureError, TrainConfigError, DetectorError):
         files = [*data, *(more or [])]
         model = train_detector(detector, input_version, files, out, max_epochs=max_epochs, seed=seed,

@@ -43,13 +43,22 @@ class MinMaxScaler:
         self.maximum = maximum
 
     @classmethod
-    def fit(cls, input_version: str, samples: np.ndarray) -> MinMaxScaler:
-        """Fit on training samples [m, 6, F] (raw features of every sample the training windows use)."""
+    def fit(cls, input_version: str, samples: np.ndarray, quantile: float = 0.0) -> MinMaxScaler:
+        """Fit on training samples [m, 6, F] (raw features of every sample the training windows use).
+
+        `quantile` q > 0 maps the q and 1 − q quantiles (not the extremes) to ∓1, so a few outliers of
+        real signals do not squeeze the bulk of the data into a small part of the range.
+        """
         samples = np.asarray(samples)
         if samples.ndim != 3 or len(samples) == 0:
             raise FeatureError(f"cannot fit a scaler on samples of shape {samples.shape}; need [m ≥ 1, 6, F]")
         if not np.all(np.isfinite(samples)):
             raise FeatureError("training features contain NaN/inf")
+        if not 0.0 <= quantile < 0.5:
+            raise FeatureError(f"scaler quantile must lie in [0, 0.5), got {quantile}")
+        if quantile > 0:
+            low, high = np.quantile(samples, [quantile, 1.0 - quantile], axis=0)
+            return cls(input_version, low, high)
         return cls(input_version, samples.min(axis=0), samples.max(axis=0))
 
     @property

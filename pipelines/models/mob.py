@@ -9,9 +9,14 @@ reference moves, else that of the position error q_d − q, the direction the po
           τ_c sgn(q̇) + β1 q̇² + β2 q̇         if |q̇| ≥ ε               (moving)
 
 The external torque estimate is τ_ext = τ_MOB − τ_f; an alarm is raised when any joint exceeds its
-threshold. Two threshold policies: 'paper' (a fraction of the maximum training error per joint:
-25 % on joints 1–3, 100 % on joints 4–6) and 'ksigma' (k × the free-motion residual σ per joint,
-k chosen on the training recordings for the best event F1: `pipelines.train.mob_fit`).
+threshold. Three threshold policies: 'paper' (a fraction of the maximum training error per joint:
+25 % on joints 1–3, 100 % on joints 4–6), 'ksigma' (k × the free-motion residual σ per joint,
+k chosen on the training recordings for the best event F1) and 'budget', the default (k × σ with
+the smallest k whose false alarms on the training recordings' free motion stay within
+`fp_budget_per_h`): `pipelines.train.mob_fit`. On a real arm the maximum training error is set by a
+few outliers (real M0609 with tool: 233 Nm on joint 2 where σ is 13 Nm), so the paper's fractions
+land anywhere from 2σ to 20σ and its false alarms are not bounded (about 2 500 per hour there);
+the event-F1 k trades false alarms for detections freely. The budget policy bounds them.
 
 Standstill, where eq. 18 misses what static friction does: on the real M0609 sample the residual
 at rest does not follow τ_c sgn(τ_h) (a free fit of that level gives 0–3.5 Nm where τ_c is 11–12
@@ -49,7 +54,8 @@ class MOBConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    policy: Literal["paper", "ksigma"] = "paper"
+    policy: Literal["paper", "ksigma", "budget"] = "budget"
+    fp_budget_per_h: float = Field(default=30.0, gt=0, description="'budget': false alarms per free-motion hour")
     velocity_eps_rad_s: float = Field(default=0.01, gt=0, description="ε: |q̇| below it is standstill")
     reference_eps_rad_s: float = Field(default=1e-3, gt=0, description="|q̇_d| below it counts as q̇_d = 0")
     split_standstill: bool = Field(default=True, description="own thresholds at standstill and in motion")
@@ -151,8 +157,12 @@ class MOBFrictionDetector(Detector):
         return np.max(np.abs(self.external_torque(recording)) / limit, axis=1)
 
     def score(self, recording: Recording) -> np.ndarray:
-        """Return p(collision) per sample: min(1, 0.99 · ratio), > 0.99 exactly when a joint exceeds."""
-        ratio = self.threshold_ratio(recording)
+        """Return p(collision) per sample: min(1, 0.99 · ratio), > 0.99 exactly when a joint exceeds.
+
+        While the observer settles after a segment start (`warmup_mask`) the score is 0: its
+        residual there is the observer's transient, not an external torque.
+        """
+        ratio = np.where(self._warmup(recording), 0.0, self.threshold_ratio(recording))
         return probability_from_ratio(ratio, recording.segment_start)
 
     # --- fitting ------------------------------------------------------------------------------
@@ -172,8 +182,8 @@ class MOBFrictionDetector(Detector):
     def fit_friction(self, recordings: Sequence[Recording]) -> dict[str, Any]:
         """Fit friction per joint on free motion, σ and max error per group, and the 'paper' thresholds.
 
-        With the 'ksigma' policy the thresholds are σ until `set_k` (pipelines.train picks k on the
-        training recordings with the evaluation contract).
+        With the 'ksigma' and 'budget' policies the thresholds are σ until `set_k` (pipelines.train
+        picks k on the training recordings with the evaluation contract).
         """
         if not recordings:
             raise DetectorError("fit needs at least one recording")

@@ -39,6 +39,10 @@ class TrainConfig(BaseModel):
     weight_decay: float = Field(default=0.0, ge=0)
     val_fraction: float = Field(default=0.15, ge=0, lt=1, description="last share of each recording, by time")
     val_batch_size: int = Field(default=65536, ge=1)
+    onset_ignore_ms: float = Field(default=0.0, ge=0, description="leave out training windows ending this long "
+                                   "after a labelled onset (a hand switch rises before the torque responds)")
+    scaler_quantile: float = Field(default=0.0, ge=0, lt=0.5, description="fit the [-1, 1] scaling on the q and "
+                                   "1 - q quantiles of the training samples instead of their min and max")
     seed: int = 0
     num_threads: int | None = Field(default=None, ge=1, description="torch threads; None keeps the current")
     deterministic: bool = True

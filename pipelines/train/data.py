@@ -71,8 +71,11 @@ def covered_samples(ends: np.ndarray, spacing: int, n: int) -> np.ndarray:
     return mask
 
 
-def fit_scaler(recordings: Sequence[Recording], input_version: str) -> MinMaxScaler:
-    """Fit the min–max scaler on the raw samples covered by the training windows of `recordings`."""
+def fit_scaler(recordings: Sequence[Recording], input_version: str, quantile: float = 0.0) -> MinMaxScaler:
+    """Fit the min–max scaler on the raw samples covered by the training windows of `recordings`.
+
+    `quantile` > 0 scales on those quantiles of the samples instead of their extremes.
+    """
     parts = []
     for rec in recordings:
         ends, features, spacing = _ends_and_features(rec, input_version)
@@ -80,14 +83,32 @@ def fit_scaler(recordings: Sequence[Recording], input_version: str) -> MinMaxSca
     samples = np.concatenate(parts) if parts else np.empty((0, 6, 0), dtype=np.float32)
     if len(samples) == 0:
         raise TrainConfigError("no training window has a full 40 ms history; recordings are too short")
-    return MinMaxScaler.fit(input_version, samples)
+    return MinMaxScaler.fit(input_version, samples, quantile)
 
 
-def build_windows(recordings: Sequence[Recording], input_version: str, scaler: MinMaxScaler) -> WindowSet:
-    """Return the scaled training-grid windows and labels of `recordings`, concatenated."""
+def after_onset(collision: np.ndarray, samples: int) -> np.ndarray:
+    """Return bool [n]: True on the first `samples` samples of every labelled collision run."""
+    label = np.asarray(collision, dtype=bool)
+    if samples <= 0 or not label.any():
+        return np.zeros(label.shape, dtype=bool)
+    onset = label & ~np.concatenate([[False], label[:-1]])
+    index = np.arange(label.size)
+    since = index - np.maximum.accumulate(np.where(onset, index, 0))
+    return label & (since < samples)
+
+
+def build_windows(recordings: Sequence[Recording], input_version: str, scaler: MinMaxScaler,
+                  onset_ignore_ms: float = 0.0) -> WindowSet:
+    """Return the scaled training-grid windows and labels of `recordings`, concatenated.
+
+    Windows ending in the first `onset_ignore_ms` ms of a labelled collision are left out.
+    """
     windows, labels = [], []
     for rec in recordings:
         ends, features, spacing = _ends_and_features(rec, input_version)
+        if onset_ignore_ms > 0:
+            skip = after_onset(rec.collision, int(round(onset_ignore_ms * 1e-3 * rec.header.rate_hz)))
+            ends = ends[~skip[ends]]
         if len(ends):
             windows.append(windows_at(scaler.transform(features), ends, spacing))
             labels.append(np.asarray(rec.collision, dtype=bool)[ends])
@@ -143,8 +164,9 @@ class WindowDataModule(pl.LightningDataModule):
         parts = [split_by_time(rec, config.val_fraction) for rec in recordings]
         train_parts = [p[0] for p in parts]
         val_parts = [p[1] for p in parts if p[1] is not None]
-        self.scaler = scaler if scaler is not None else fit_scaler(train_parts, input_version)
-        self.train_set = build_windows(train_parts, input_version, self.scaler)
+        self.scaler = scaler if scaler is not None else fit_scaler(train_parts, input_version,
+                                                                    config.scaler_quantile)
+        self.train_set = build_windows(train_parts, input_version, self.scaler, config.onset_ignore_ms)
         self.val_set = build_windows(val_parts, input_version, self.scaler)
         if len(self.train_set) < 2:
             raise TrainConfigError(f"only {len(self.train_set)} training window(s); need at least 2")

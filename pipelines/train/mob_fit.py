@@ -2,7 +2,9 @@
 
 The friction model and the per-joint residual statistics are the detector's own least-squares fit
 (`MOBFrictionDetector.fit_friction`); the 'ksigma' policy then picks k from a grid for the best
-event F1 on the training recordings, judged by the evaluation contract (pipelines.evaluate).
+event F1 on the training recordings, the 'budget' policy the smallest k whose false alarms per
+free-motion hour there stay within the budget, both judged by the evaluation contract
+(pipelines.evaluate).
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ def fit_mob(detector: MOBFrictionDetector, recordings: Sequence[Recording], **op
     table: list[dict[str, Any]] = []
     if detector.cfg.policy != "paper":
         k, table = choose_k(detector, recordings)
+        if detector.cfg.policy == "budget":
+            k = budget_k(table, detector.cfg.fp_budget_per_h)
         detector.set_k(k)
     state = detector.state
     assert state is not None
@@ -51,7 +55,16 @@ def choose_k(detector: MOBFrictionDetector, recordings: Sequence[Recording]) -> 
                                onset_tolerance_ms=cfg.onset_tolerance_ms, dt_s=dt_s)
         denom = 2 * report.detected + report.missed + report.false_positives
         table.append({"k": k, "events": report.events, "detected": report.detected,
-                      "false_positives": report.false_positives,
+                      "false_positives": report.false_positives, "fpn_per_hour": report.fpn_per_hour or 0.0,
                       "event_f1": 2 * report.detected / denom if denom else 0.0})
     best = max(table, key=lambda row: (row["event_f1"], -row["false_positives"], -row["k"]))
     return float(best["k"]), table
+
+
+def budget_k(table: Sequence[dict[str, Any]], budget_per_h: float) -> float:
+    """Return the smallest k of a `choose_k` table whose training FPn per free-motion hour is ≤ the budget.
+
+    When no k on the grid keeps the budget, the largest k (fewest false alarms) is returned.
+    """
+    within = [row["k"] for row in table if row["fpn_per_hour"] <= budget_per_h]
+    return float(min(within)) if within else float(max(row["k"] for row in table))

@@ -136,7 +136,7 @@ def test_score_exceeds_099_exactly_where_a_joint_exceeds_its_threshold():
     still = np.abs(test.dq) < det.cfg.velocity_eps_rad_s
     thr = np.where(still, det.state.thresholds_nm[1], det.state.thresholds_nm[0])
     exceeds = np.any(e > thr, axis=1)
-    exceeds[0] = False
+    exceeds[det.warmup_mask(test)] = False  # the observer's settling transient is never an alarm
     np.testing.assert_array_equal(p > 0.99, exceeds)
     assert 0 < exceeds.mean() < 1
     assert p[0] == 0.0

@@ -1,0 +1,169 @@
+"""Detectors trained and judged on the real M0609 logs (`fleet experiment real`, docs/real.md).
+
+Each *recipe* is one way to build a detector from the real training split (pipelines.experiments
+.real_logs: whole files, never cut): the paper's recipe as `fleet train --detector mnn --input
+ver4` ships it, one-change variants of it (the ablation of the delay's causes), the fixed and best
+recipes, and the MOB + friction detector under its threshold policies. A learned recipe is trained
+once per seed; its per-sample scores on the training and validation logs are cached (npz beside
+the model, keyed by the recipe's options and the data hashes), so the table renders without
+retraining. Figures per seed (pipelines.experiments.real_metrics): at the shipped threshold, at a
+threshold calibrated on the training logs for an FP budget (judged on validation), and at a
+matched FP rate on validation.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pipelines.atomic import atomic_write, write_json_atomic
+from pipelines.data.recording import Recording
+from pipelines.experiments.real_metrics import CF_MS, RealFigures, at_budget, figures, threshold_for_budget
+from pipelines.models.base import Detector
+
+__all__ = ["RECIPES", "Recipe", "SeedFigures", "recipe_scores", "seed_figures"]
+
+#: The default false-alarm budget the operating points are chosen for, per free-motion hour.
+FP_BUDGET_PER_H = 30.0
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """One detector recipe: type, `train_detector` options, what it changes, and its CLI form."""
+
+    name: str
+    detector: str
+    options: dict[str, Any] = field(default_factory=dict)
+    summary: str = ""
+    cli: str = ""
+
+    @property
+    def learned(self) -> bool:
+        """True for trained networks (three seeds), False for the fitted MOB detector (one fit)."""
+        return self.detector != "mob"
+
+
+_TRAIN = "fleet train --data <train split> --detector mnn --input ver4 --seed S"
+RECIPES: dict[str, Recipe] = {r.name: r for r in (
+    Recipe("shipped", "mnn", {}, "the paper's recipe as `fleet train` ships it (fast preset)", _TRAIN),
+    Recipe("full-data", "mnn", {"val_fraction": 0.0},
+           "no time-split validation share: train on all of each log, last epoch", _TRAIN + " --val-fraction 0"),
+    Recipe("onset-ignore", "mnn", {"onset_ignore_ms": 100.0},
+           "leave out windows in the first 100 ms of a label (switch ahead of torque)",
+           _TRAIN + " --onset-ignore-ms 100"),
+    Recipe("robust-scaler", "mnn", {"scaler_quantile": 0.001},
+           "scale on the 0.1 / 99.9 % quantiles, not the extremes", _TRAIN + " --scaler-quantile 0.001"),
+    Recipe("paper-batch", "mnn", {"batch_size": 1000},
+           "the paper's batch of 1000 (fast preset otherwise)", _TRAIN + " --batch-size 1000"),
+    Recipe("mob-paper", "mob", {"policy": "paper"},
+           "MOB + friction, thresholds 25 % / 100 % of the max training error (eq. 18)",
+           "fleet train --detector mob --mob-policy paper"),
+    Recipe("mob-ksigma", "mob", {"policy": "ksigma"},
+           "MOB + friction, k·σ per joint and standstill/motion, k for the best training event F1",
+           "fleet train --detector mob --mob-policy ksigma"),
+    Recipe("mob-budget", "mob", {"policy": "budget"},
+           "MOB + friction, k·σ per joint and standstill/motion, k for ≤ 30 FPn/h on training free motion",
+           "fleet train --detector mob --mob-policy budget"),
+)}
+
+
+def _key(recipe: Recipe, seed: int, data_sha256: Sequence[str]) -> str:
+    text = json.dumps({"detector": recipe.detector, "options": recipe.options, "seed": seed,
+                       "data": list(data_sha256)}, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+def _save_scores(path: Path, scores: Sequence[np.ndarray]) -> None:
+    def write(fh: Any) -> None:
+        np.savez(fh, *[np.asarray(s, dtype=np.float32) for s in scores])
+    atomic_write(path, write)
+
+
+def _load_scores(path: Path, count: int) -> list[np.ndarray] | None:
+    try:
+        with np.load(path) as data:
+            scores = [data[f"arr_{i}"] for i in range(count)]
+    except (OSError, KeyError, ValueError):
+        return None
+    return scores if len(scores) == count else None
+
+
+def detector_score(detector: Detector, recording: Recording) -> np.ndarray:
+    """Per-sample score in [0, 1]: P(collision) of a network; ratio / (1 + ratio) of the MOB detector.
+
+    The MOB's own thresholds then sit at 0.5, and its ranking is kept above its 0.99 saturation.
+    """
+    ratio_of = getattr(detector, "threshold_ratio", None)
+    if ratio_of is None:
+        return np.asarray(detector.score(recording), dtype=np.float32)
+    ratio = np.where(detector.warmup_mask(recording), 0.0, ratio_of(recording))  # type: ignore[attr-defined]
+    return (ratio / (1.0 + ratio)).astype(np.float32)
+
+
+def recipe_scores(recipe: Recipe, seed: int, train: Sequence[Recording], validation: Sequence[Recording],
+                  work_dir: Path, data_sha256: Sequence[str], threads: int = 1,
+                  log: Callable[[str], None] = lambda _: None) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Return (training-log scores, validation-log scores) of `recipe` at `seed`, trained or from cache."""
+    from pipelines.train import train_detector
+
+    folder = Path(work_dir) / f"{recipe.name}-s{seed}-{_key(recipe, seed, data_sha256)}"
+    cached = [_load_scores(folder / f"{split}.npz", len(recs))
+              for split, recs in (("train", train), ("validation", validation))]
+    if cached[0] is not None and cached[1] is not None:
+        return cached[0], cached[1]
+    log(f"training {recipe.name} seed {seed} → {folder}")
+    options = dict(recipe.options)
+    if recipe.learned:
+        options.setdefault("num_threads", threads)
+    model = train_detector(recipe.detector, "ver4", train, out_dir=folder / "model", seed=seed, **options)
+    out = []
+    for split, recs in (("train", train), ("validation", validation)):
+        scores = [detector_score(model, r) for r in recs]
+        _save_scores(folder / f"{split}.npz", scores)
+        out.append(scores)
+    write_json_atomic(folder / "recipe.json", {"recipe": recipe.name, "options": recipe.options, "seed": seed,
+                                               "data_sha256": list(data_sha256)})
+    return out[0], out[1]
+
+
+@dataclass(frozen=True)
+class SeedFigures:
+    """One seed's validation figures at the three operating points, without and with CF."""
+
+    seed: int
+    shipped: RealFigures
+    shipped_cf: RealFigures
+    calibrated: RealFigures
+    calibrated_cf: RealFigures
+    matched: RealFigures
+
+    def to_json(self) -> dict[str, Any]:
+        """Return the figures as plain JSON, one object per operating point."""
+        return {"seed": self.seed, **{k: getattr(self, k).model_dump(mode="json")
+                                      for k in ("shipped", "shipped_cf", "calibrated", "calibrated_cf", "matched")}}
+
+    @classmethod
+    def from_json(cls, payload: dict[str, Any]) -> SeedFigures:
+        """Rebuild from `to_json` output."""
+        return cls(seed=int(payload["seed"]), **{k: RealFigures.model_validate(payload[k]) for k in
+                                                 ("shipped", "shipped_cf", "calibrated", "calibrated_cf",
+                                                  "matched")})
+
+
+def seed_figures(seed: int, train_scores: Sequence[np.ndarray], val_scores: Sequence[np.ndarray],
+                 train: Sequence[Recording], validation: Sequence[Recording], own_threshold: float,
+                 budget_per_h: float = FP_BUDGET_PER_H) -> SeedFigures:
+    """Validation figures: at the detector's own threshold, calibrated on training logs, matched on validation."""
+    t_plain = threshold_for_budget(train_scores, train, budget_per_h)
+    t_cf = threshold_for_budget(train_scores, train, budget_per_h, CF_MS)
+    return SeedFigures(seed=seed, shipped=figures(val_scores, validation, own_threshold),
+                       shipped_cf=figures(val_scores, validation, own_threshold, CF_MS),
+                       calibrated=figures(val_scores, validation, t_plain),
+                       calibrated_cf=figures(val_scores, validation, t_cf, CF_MS),
+                       matched=at_budget(val_scores, validation, budget_per_h))

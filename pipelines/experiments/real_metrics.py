@@ -1,0 +1,106 @@
+"""Detection figures on the real M0609 logs: events as the labels count them, operating points by FP budget.
+
+An *event* on a real log is a labelled run of the collision switch in its file, whatever the
+observer restarts (``seg_break``) inside it: the logs' README counts them so (log 7: 154), while
+the generic contract, which ends a run at every segment start, would count a run cut by a restart
+twice. Scores are evaluated on the file's timeline with no segment cuts; a learned detector
+already scores 0 in the first 40 ms after each restart, so no alarm run straddles one.
+
+Detectors are compared at an equal false-alarm rate, not at one threshold: ``threshold_for_budget``
+finds the lowest threshold whose FPn per free-motion hour stays within a budget on given logs
+(free motion = outside every event's detection window), so a calibration on training logs can be
+judged on validation logs, and ``at_budget`` reports DD/DF where each detector spends the same
+false alarms on the logs themselves.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict
+
+from pipelines.data.recording import Recording
+from pipelines.evaluate import DetectionReport, evaluate_many
+
+__all__ = ["ONSET_TOLERANCE_MS", "GRACE_MS", "CF_MS", "RealFigures", "at_budget", "figures", "real_report",
+           "threshold_for_budget"]
+
+#: Labels come from a hand-held switch and rise 0–20 samples (≤ 200 ms) before the torque response.
+ONSET_TOLERANCE_MS = 200.0
+GRACE_MS = 50.0
+#: The continuous filter reported beside no filter (t_c = 30 ms: 3 samples at 100 Hz).
+CF_MS = 30.0
+
+
+class RealFigures(BaseModel):
+    """One detector's figures on real logs at one threshold and CF (delays in ms, rates per free hour)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    threshold: float
+    cf_ms: float
+    events: int
+    missed: int
+    dd_median_ms: float | None
+    dd_p95_ms: float | None
+    false_positives: int
+    free_motion_hours: float
+    fpn_per_hour: float | None
+    roc_auc: float | None
+
+
+def real_report(scores: Sequence[np.ndarray], recordings: Sequence[Recording], threshold: float,
+                cf_ms: float = 0.0) -> DetectionReport:
+    """Evaluate per-sample scores in [0, 1] of real logs: one timeline per file, events = labelled runs."""
+    dt_s = 1.0 / recordings[0].header.rate_hz
+    parts = [(np.asarray(s, dtype=np.float32), r.collision, r.header.tool_mass_kg, None)
+             for s, r in zip(scores, recordings, strict=True)]
+    return evaluate_many(parts, threshold=threshold, cf_ms=max(cf_ms, dt_s * 1e3), grace_ms=GRACE_MS,
+                         onset_tolerance_ms=ONSET_TOLERANCE_MS, dt_s=dt_s)
+
+
+def figures(scores: Sequence[np.ndarray], recordings: Sequence[Recording], threshold: float,
+            cf_ms: float = 0.0) -> RealFigures:
+    """Return missed/events, DD median and p95, FPn/h and ROC-AUC at `threshold` and CF `cf_ms` (ms)."""
+    rep = real_report(scores, recordings, threshold, cf_ms)
+    delay = rep.detection_delay_ms
+    return RealFigures(threshold=threshold, cf_ms=cf_ms, events=rep.events, missed=rep.missed,
+                       dd_median_ms=delay.median, dd_p95_ms=delay.p95, false_positives=rep.false_positives,
+                       free_motion_hours=rep.free_motion_hours, fpn_per_hour=rep.fpn_per_hour,
+                       roc_auc=rep.roc_auc)
+
+
+def _candidates(scores: Sequence[np.ndarray], recordings: Sequence[Recording]) -> np.ndarray:
+    """Distinct score values seen outside labelled collisions, ascending (where FPn can change)."""
+    free = np.concatenate([np.asarray(s, dtype=np.float32)[~np.asarray(r.collision, dtype=bool)]
+                           for s, r in zip(scores, recordings, strict=True)])
+    values = np.unique(free)
+    return values[(values > 0) & (values < 1)]
+
+
+def threshold_for_budget(scores: Sequence[np.ndarray], recordings: Sequence[Recording], budget_per_h: float,
+                         cf_ms: float = 0.0) -> float:
+    """Return the lowest threshold whose FPn per free-motion hour on these logs is ≤ `budget_per_h`.
+
+    Bisection over the distinct free-motion score values (FPn falls as the threshold rises, up
+    to the odd non-monotone step); when no value keeps the budget the highest one is returned.
+    """
+    values = _candidates(scores, recordings)
+    if values.size == 0:
+        return 0.5
+    lo, hi = 0, values.size - 1
+    while lo < hi:
+        mid = (lo + hi) // 2
+        rate = real_report(scores, recordings, float(values[mid]), cf_ms).fpn_per_hour or 0.0
+        if rate <= budget_per_h:
+            hi = mid
+        else:
+            lo = mid + 1
+    return float(values[lo])
+
+
+def at_budget(scores: Sequence[np.ndarray], recordings: Sequence[Recording], budget_per_h: float,
+              cf_ms: float = 0.0) -> RealFigures:
+    """Return the figures at the threshold that spends `budget_per_h` false alarms on these same logs."""
+    return figures(scores, recordings, threshold_for_budget(scores, recordings, budget_per_h, cf_ms), cf_ms)

@@ -1,0 +1,121 @@
+"""Run the real-arm comparison: every recipe and seed on the real split, figures as one typed JSON.
+
+`run_real` imports the split (cached), trains or reloads each recipe per seed
+(pipelines.experiments.real), adds the AND ensembles of two seeds of each learned recipe, and
+returns a `RealResult` whose JSON sits beside docs/real.md, so the page re-renders without
+retraining (`render_real`, pipelines.experiments.real_render).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from pipelines.data.recording import Recording
+from pipelines.experiments.real import FP_BUDGET_PER_H, RECIPES, SeedFigures, recipe_scores, seed_figures
+from pipelines.experiments.real_logs import import_split, real_logs
+from pipelines.experiments.real_metrics import CF_MS, GRACE_MS, ONSET_TOLERANCE_MS
+from pipelines.experiments.runner import git_commit
+
+__all__ = ["REAL_SCHEMA_VERSION", "RealResult", "RecipeResult", "run_real"]
+
+REAL_SCHEMA_VERSION = 1
+#: The MNN's own alarm threshold (reference/003) and the MOB score's (ratio 1 ↦ 0.5).
+OWN_THRESHOLD = {"mnn": 0.99, "mob": 0.5}
+
+
+class RecipeResult(BaseModel):
+    """One recipe's validation figures per seed (or seed pair for an ensemble)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    name: str
+    summary: str
+    command: str
+    members: list[str] = Field(description="per entry of `seeds`: the seed, or 's1+s2' for an ensemble")
+    seeds: list[dict[str, Any]]
+
+    def figures(self) -> list[SeedFigures]:
+        """Return the per-seed figures as typed objects."""
+        return [SeedFigures.from_json(s) for s in self.seeds]
+
+
+class RealResult(BaseModel):
+    """The whole comparison: provenance, evaluation settings, data files with sha256, recipes."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    schema_version: int = REAL_SCHEMA_VERSION
+    command: str
+    commit: str
+    generated_utc: str
+    data: list[dict[str, str]]
+    onset_tolerance_ms: float = ONSET_TOLERANCE_MS
+    grace_ms: float = GRACE_MS
+    cf_ms: float = CF_MS
+    fp_budget_per_h: float = FP_BUDGET_PER_H
+    seeds: list[int]
+    recipes: list[RecipeResult]
+
+    @field_validator("schema_version")
+    @classmethod
+    def _known(cls, value: int) -> int:
+        if value != REAL_SCHEMA_VERSION:
+            raise ValueError(f"real-arm result schema {value} is not {REAL_SCHEMA_VERSION}, the one this "
+                             f"build reads; rerun `fleet experiment real`")
+        return value
+
+
+def _ensembles(name: str, per_seed: dict[int, tuple[list[np.ndarray], list[np.ndarray]]],
+               train: Sequence[Recording], validation: Sequence[Recording]) -> RecipeResult | None:
+    """The AND ensemble of each pair of seeds (score = min of the two members)."""
+    seeds = sorted(per_seed)
+    pairs = [(a, b) for i, a in enumerate(seeds) for b in seeds[i + 1:]]
+    if not pairs:
+        return None
+    rows, members = [], []
+    for a, b in pairs:
+        tr = [np.minimum(x, y) for x, y in zip(per_seed[a][0], per_seed[b][0], strict=True)]
+        va = [np.minimum(x, y) for x, y in zip(per_seed[a][1], per_seed[b][1], strict=True)]
+        rows.append(seed_figures(a, tr, va, train, validation, OWN_THRESHOLD["mnn"]).to_json())
+        members.append(f"s{a}+s{b}")
+    recipe = RECIPES[name]
+    return RecipeResult(name=f"{name}+ensemble", summary=f"AND ensemble of two seeds of '{name}'",
+                        command=f"{recipe.cli} (two seeds), fleet evaluate --model A --model B",
+                        members=members, seeds=rows)
+
+
+def run_real(shared_dir: str | Path, work_dir: str | Path, recipes: Sequence[str], seeds: Sequence[int],
+             command: str, ensembles: Sequence[str] = (), threads: int = 1,
+             log: Callable[[str], None] = lambda _: None) -> RealResult:
+    """Train (or reload) every recipe × seed on the real split and return the validation figures."""
+    unknown = [r for r in recipes if r not in RECIPES]
+    if unknown:
+        raise ValueError(f"unknown real-arm recipe(s) {unknown}; known: {sorted(RECIPES)}")
+    work = Path(work_dir)
+    train = import_split(shared_dir, "train", work / "recordings")
+    validation = import_split(shared_dir, "validation", work / "recordings")
+    logs = [log_ for split in ("train", "validation") for log_ in real_logs(shared_dir, split)]
+    hashes = [x.sha256 for x in logs]
+    results = []
+    for name in recipes:
+        recipe = RECIPES[name]
+        own = OWN_THRESHOLD["mob" if recipe.detector == "mob" else "mnn"]
+        per_seed = {s: recipe_scores(recipe, s, train, validation, work / "models", hashes, threads, log)
+                    for s in (seeds if recipe.learned else seeds[:1])}
+        rows = [seed_figures(s, *per_seed[s], train, validation, own).to_json() for s in per_seed]
+        results.append(RecipeResult(name=name, summary=recipe.summary, command=recipe.cli,
+                                    members=[f"s{s}" for s in per_seed], seeds=rows))
+        if name in ensembles and recipe.learned:
+            pair = _ensembles(name, per_seed, train, validation)
+            if pair is not None:
+                results.append(pair)
+    return RealResult(command=command, commit=git_commit(),
+                      generated_utc=_dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+                      data=[{"split": x.split, "file": x.path.name, "sha256": x.sha256} for x in logs],
+                      seeds=list(seeds), recipes=results)
