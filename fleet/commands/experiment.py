@@ -154,6 +154,7 @@ def real_cmd(
     work: Path = typer.Option(Path("runs/real"), "--work", help="cache of imported logs, models and scores"),
     notes: Path | None = typer.Option(None, "--notes", help="markdown inserted under Findings"),
     threads: int = typer.Option(1, "--threads", min=1, help="torch threads per training"),
+    max_epochs: int | None = typer.Option(None, "--max-epochs", min=1, help="epoch cap of every learned recipe"),
 ) -> None:
     """Train and evaluate detectors on the real M0609 split (train: tool logs 1-6 + free; validation: 7-9)."""
     from pipelines.atomic import write_json_atomic, write_text_atomic
@@ -167,10 +168,12 @@ def real_cmd(
     names = list(RECIPES) if recipes == "all" else [n.strip() for n in recipes.split(",") if n.strip()]
     command = f"fleet experiment real --seeds {seeds} --out {out}" + ("" if recipes == "all" else
                                                                        f" --recipes {recipes}")
+    command += "" if max_epochs is None else f" --max-epochs {max_epochs}"
     console = Console()
     with user_errors(RealLogsMissing, RecordingError, DetectorError, TrainConfigError, ValueError):
         result = run_real(shared or shared_folder(), work, names, list(range(1, seeds + 1)), command,
                           ensembles=[n.strip() for n in ensembles.split(",")], threads=threads,
+                          max_epochs=max_epochs,
                           log=lambda m: console.print(m, highlight=False))
         findings = notes.read_text().splitlines() if notes is not None else []
     write_json_atomic(out.with_suffix(".json"), result.model_dump(mode="json"))

@@ -42,6 +42,7 @@ class Recipe:
     options: dict[str, Any] = field(default_factory=dict)
     summary: str = ""
     cli: str = ""
+    labels: str = "switch"
 
     @property
     def learned(self) -> bool:
@@ -57,6 +58,10 @@ RECIPES: dict[str, Recipe] = {r.name: r for r in (
     Recipe("onset-ignore", "mnn", {"onset_ignore_ms": 100.0},
            "leave out windows in the first 100 ms of a label (switch ahead of torque)",
            _TRAIN + " --onset-ignore-ms 100"),
+    Recipe("response-labels", "mnn", {}, "labels start at the torque response, not at the switch "
+           "(pipelines.experiments.real_labels)", _TRAIN + " on relabelled logs", labels="response"),
+    Recipe("response-full", "mnn", {"val_fraction": 0.0}, "response labels and no validation share",
+           _TRAIN + " --val-fraction 0 on relabelled logs", labels="response"),
     Recipe("robust-scaler", "mnn", {"scaler_quantile": 0.001},
            "scale on the 0.1 / 99.9 % quantiles, not the extremes", _TRAIN + " --scaler-quantile 0.001"),
     Recipe("paper-batch", "mnn", {"batch_size": 1000},
@@ -74,8 +79,11 @@ RECIPES: dict[str, Recipe] = {r.name: r for r in (
 
 
 def _key(recipe: Recipe, seed: int, data_sha256: Sequence[str]) -> str:
-    text = json.dumps({"detector": recipe.detector, "options": recipe.options, "seed": seed,
-                       "data": list(data_sha256)}, sort_keys=True)
+    fields: dict[str, Any] = {"detector": recipe.detector, "options": recipe.options, "seed": seed,
+                              "data": list(data_sha256)}
+    if recipe.labels != "switch":
+        fields["labels"] = recipe.labels
+    text = json.dumps(fields, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
@@ -119,9 +127,15 @@ def recipe_scores(recipe: Recipe, seed: int, train: Sequence[Recording], validat
         return cached[0], cached[1]
     log(f"training {recipe.name} seed {seed} → {folder}")
     options = dict(recipe.options)
+    fit_on: Sequence[Recording] = train
+    if recipe.labels == "response":
+        from pipelines.experiments.real_labels import align_labels, fit_residual
+
+        residual = fit_residual(train)
+        fit_on = [align_labels(r, residual) for r in train]
     if recipe.learned:
         options.setdefault("num_threads", threads)
-    model = train_detector(recipe.detector, "ver4", train, out_dir=folder / "model", seed=seed, **options)
+    model = train_detector(recipe.detector, "ver4", fit_on, out_dir=folder / "model", seed=seed, **options)
     out = []
     for split, recs in (("train", train), ("validation", validation)):
         scores = [detector_score(model, r) for r in recs]
@@ -132,9 +146,14 @@ def recipe_scores(recipe: Recipe, seed: int, train: Sequence[Recording], validat
     return out[0], out[1]
 
 
+POINTS = ("shipped", "shipped_cf", "calibrated", "calibrated_cf", "matched", "matched_wide", "from_response")
+#: A wider matched budget: the validation logs hold 0.1 free-motion hours, so 30/h is 3 false alarms.
+WIDE_BUDGET_PER_H = 100.0
+
+
 @dataclass(frozen=True)
 class SeedFigures:
-    """One seed's validation figures at the three operating points, without and with CF."""
+    """One seed's validation figures: own threshold and calibrated (each without and with CF), matched."""
 
     seed: int
     shipped: RealFigures
@@ -142,28 +161,34 @@ class SeedFigures:
     calibrated: RealFigures
     calibrated_cf: RealFigures
     matched: RealFigures
+    matched_wide: RealFigures
+    from_response: RealFigures
 
     def to_json(self) -> dict[str, Any]:
         """Return the figures as plain JSON, one object per operating point."""
         return {"seed": self.seed, **{k: getattr(self, k).model_dump(mode="json")
-                                      for k in ("shipped", "shipped_cf", "calibrated", "calibrated_cf", "matched")}}
+                                      for k in POINTS}}
 
     @classmethod
     def from_json(cls, payload: dict[str, Any]) -> SeedFigures:
         """Rebuild from `to_json` output."""
-        return cls(seed=int(payload["seed"]), **{k: RealFigures.model_validate(payload[k]) for k in
-                                                 ("shipped", "shipped_cf", "calibrated", "calibrated_cf",
-                                                  "matched")})
+        return cls(seed=int(payload["seed"]), **{k: RealFigures.model_validate(payload[k]) for k in POINTS})
 
 
 def seed_figures(seed: int, train_scores: Sequence[np.ndarray], val_scores: Sequence[np.ndarray],
                  train: Sequence[Recording], validation: Sequence[Recording], own_threshold: float,
-                 budget_per_h: float = FP_BUDGET_PER_H) -> SeedFigures:
-    """Validation figures: at the detector's own threshold, calibrated on training logs, matched on validation."""
+                 aligned: Sequence[Recording], budget_per_h: float = FP_BUDGET_PER_H) -> SeedFigures:
+    """Validation figures: at the detector's own threshold, calibrated on training logs, matched on validation.
+
+    `aligned` are the validation logs with labels starting at the torque response
+    (pipelines.experiments.real_labels): `from_response` is the wide matched point judged on them.
+    """
     t_plain = threshold_for_budget(train_scores, train, budget_per_h)
     t_cf = threshold_for_budget(train_scores, train, budget_per_h, CF_MS)
+    wide = at_budget(val_scores, validation, WIDE_BUDGET_PER_H)
     return SeedFigures(seed=seed, shipped=figures(val_scores, validation, own_threshold),
                        shipped_cf=figures(val_scores, validation, own_threshold, CF_MS),
                        calibrated=figures(val_scores, validation, t_plain),
                        calibrated_cf=figures(val_scores, validation, t_cf, CF_MS),
-                       matched=at_budget(val_scores, validation, budget_per_h))
+                       matched=at_budget(val_scores, validation, budget_per_h), matched_wide=wide,
+                       from_response=figures(val_scores, aligned, wide.threshold))

@@ -23,7 +23,8 @@ MAIN_ROWS: tuple[tuple[str, str], ...] = (
     ("mob-budget", "MOB + friction, k·σ for the FP budget (new default)"),
 )
 #: The one-change variants of the shipped recipe that the ablation compares.
-ABLATION: tuple[str, ...] = ("shipped", "full-data", "onset-ignore", "robust-scaler", "paper-batch")
+ABLATION: tuple[str, ...] = ("shipped", "full-data", "onset-ignore", "response-labels", "response-full",
+                              "robust-scaler", "paper-batch")
 
 Pick = Callable[[SeedFigures], RealFigures]
 
@@ -74,21 +75,53 @@ def _main_table(result: RealResult) -> list[str]:
 
 
 def _ablation(result: RealResult) -> list[str]:
-    lines = [f"| recipe | one change from the shipped recipe | matched {result.fp_budget_per_h:g} FPn/h on "
-             "validation: missed | DD median ms | DD p95 ms | FPn/h | ROC-AUC | at 0.99: missed | DD median | FPn/h |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [f"| recipe | one change from the shipped recipe | @{result.fp_budget_per_h:g}/h: missed | DD median | "
+             "@100/h: missed | DD median | DD p95 | DD median from the torque response | ROC-AUC | "
+             "@0.99: missed | DD median | FPn/h |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name in ABLATION:
         recipe = _find(result, name)
         if recipe is None:
             continue
         figs = recipe.figures()
-        m = [s.matched for s in figs]
-        own = [s.shipped for s in figs]
+        m, w, r, own = ([getattr(s, k) for s in figs] for k in ("matched", "matched_wide", "from_response",
+                                                                  "shipped"))
         lines.append(f"| {name} ({', '.join(recipe.members)}) | {recipe.summary} | "
                      f"{_seeds([f.missed for f in m])} | {_seeds([f.dd_median_ms for f in m])} | "
-                     f"{_seeds([f.dd_p95_ms for f in m])} | {_seeds([f.fpn_per_hour for f in m])} | "
-                     f"{_seeds([f.roc_auc for f in m], '{:.3f}')} | {_seeds([f.missed for f in own])} | "
+                     f"{_seeds([f.missed for f in w])} | {_seeds([f.dd_median_ms for f in w])} | "
+                     f"{_seeds([f.dd_p95_ms for f in w])} | {_seeds([f.dd_median_ms for f in r])} | "
+                     f"{_seeds([f.roc_auc for f in w], '{:.3f}')} | {_seeds([f.missed for f in own])} | "
                      f"{_seeds([f.dd_median_ms for f in own])} | {_seeds([f.fpn_per_hour for f in own])} |")
+    return lines
+
+
+def _shares(result: RealResult) -> list[str]:
+    """One line per variant: its change of missed events and median DD at 100/h against the shipped recipe."""
+    base = _find(result, "shipped")
+    if base is None:
+        return []
+    ref = [s.matched_wide for s in base.figures()]
+    ref_missed, ref_dd = _median([f.missed for f in ref]), _median([f.dd_median_ms for f in ref])
+    lines = []
+    for name in ABLATION[1:]:
+        recipe = _find(result, name)
+        if recipe is None or ref_missed is None or ref_dd is None:
+            continue
+        w = [s.matched_wide for s in recipe.figures()]
+        missed, dd = _median([f.missed for f in w]), _median([f.dd_median_ms for f in w])
+        if missed is None or dd is None:
+            continue
+        lines.append(f"- {name}: {missed - ref_missed:+.0f} missed, {dd - ref_dd:+.0f} ms median DD at 100 FPn/h "
+                     f"(median over seeds, against the shipped recipe's {ref_missed:.0f} and {ref_dd:.0f} ms).")
+    return lines
+
+
+def _leads(result: RealResult) -> list[str]:
+    lines = []
+    for split, values in result.label_lead_ms.items():
+        if len(values) == 6:
+            lines.append(f"- {split}: {values[0]:.0f} events with a torque response found; label lead (response − "
+                         f"switch onset) percentiles 10/25/50/75/90 = "
+                         f"{' / '.join(f'{v:.0f}' for v in values[1:])} ms.")
     return lines
 
 
@@ -121,7 +154,14 @@ def render_real(result: RealResult, findings: Sequence[str] = ()) -> str:
     """Return docs/real.md: header, detector table, ablation, findings, sim-to-real link, data hashes."""
     lines = _header(result)
     lines += ["## Detectors on the validation logs", "", *_main_table(result), ""]
-    lines += ["## Why the MNN is late: one change at a time", "", *_ablation(result), ""]
+    lines += ["## Why the MNN is late: one change at a time", "",
+              "Each variant changes one thing of the shipped recipe; compared at equal false alarms on validation "
+              f"(@{result.fp_budget_per_h:g}/h is 3 false alarms in the 0.1 free-motion hours, so @100/h is "
+              "the steadier point). 'From the torque response' judges the @100/h alarms against labels moved "
+              "to where the joint torques respond (pipelines.experiments.real_labels).", "",
+              *_ablation(result), "", "Shares, measured:", "", *_shares(result), "",
+              "How far the switch label runs ahead of the torque response (k = 3 σ of the friction-compensated "
+              "residual):", "", *_leads(result), ""]
     if findings:
         lines += ["## Findings", "", *findings, ""]
     lines += ["## Sim-to-real", "", "The real arm as a new unit of the product's recipe (twin M0609 source units, "

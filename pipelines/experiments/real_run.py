@@ -8,6 +8,7 @@ retraining (`render_real`, pipelines.experiments.real_render).
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -18,6 +19,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from pipelines.data.recording import Recording
 from pipelines.experiments.real import FP_BUDGET_PER_H, RECIPES, SeedFigures, recipe_scores, seed_figures
+from pipelines.experiments.real_labels import align_labels, fit_residual, label_leads
 from pipelines.experiments.real_logs import import_split, real_logs
 from pipelines.experiments.real_metrics import CF_MS, GRACE_MS, ONSET_TOLERANCE_MS
 from pipelines.experiments.runner import git_commit
@@ -60,6 +62,8 @@ class RealResult(BaseModel):
     cf_ms: float = CF_MS
     fp_budget_per_h: float = FP_BUDGET_PER_H
     seeds: list[int]
+    label_lead_ms: dict[str, list[float]] = Field(
+        description="per split: events with a response found, then lead percentiles 10/25/50/75/90 (ms)")
     recipes: list[RecipeResult]
 
     @field_validator("schema_version")
@@ -71,8 +75,16 @@ class RealResult(BaseModel):
         return value
 
 
+def _leads(recordings: Sequence[Recording], residual: Any) -> list[float]:
+    leads = label_leads(recordings, residual) * (1e3 / recordings[0].header.rate_hz)
+    if leads.size == 0:
+        return [0.0]
+    return [float(leads.size), *(float(v) for v in np.percentile(leads, [10, 25, 50, 75, 90]))]
+
+
 def _ensembles(name: str, per_seed: dict[int, tuple[list[np.ndarray], list[np.ndarray]]],
-               train: Sequence[Recording], validation: Sequence[Recording]) -> RecipeResult | None:
+               train: Sequence[Recording], validation: Sequence[Recording],
+               aligned: Sequence[Recording]) -> RecipeResult | None:
     """The AND ensemble of each pair of seeds (score = min of the two members)."""
     seeds = sorted(per_seed)
     pairs = [(a, b) for i, a in enumerate(seeds) for b in seeds[i + 1:]]
@@ -82,7 +94,7 @@ def _ensembles(name: str, per_seed: dict[int, tuple[list[np.ndarray], list[np.nd
     for a, b in pairs:
         tr = [np.minimum(x, y) for x, y in zip(per_seed[a][0], per_seed[b][0], strict=True)]
         va = [np.minimum(x, y) for x, y in zip(per_seed[a][1], per_seed[b][1], strict=True)]
-        rows.append(seed_figures(a, tr, va, train, validation, OWN_THRESHOLD["mnn"]).to_json())
+        rows.append(seed_figures(a, tr, va, train, validation, OWN_THRESHOLD["mnn"], aligned).to_json())
         members.append(f"s{a}+s{b}")
     recipe = RECIPES[name]
     return RecipeResult(name=f"{name}+ensemble", summary=f"AND ensemble of two seeds of '{name}'",
@@ -91,9 +103,12 @@ def _ensembles(name: str, per_seed: dict[int, tuple[list[np.ndarray], list[np.nd
 
 
 def run_real(shared_dir: str | Path, work_dir: str | Path, recipes: Sequence[str], seeds: Sequence[int],
-             command: str, ensembles: Sequence[str] = (), threads: int = 1,
+             command: str, ensembles: Sequence[str] = (), threads: int = 1, max_epochs: int | None = None,
              log: Callable[[str], None] = lambda _: None) -> RealResult:
-    """Train (or reload) every recipe × seed on the real split and return the validation figures."""
+    """Train (or reload) every recipe × seed on the real split and return the validation figures.
+
+    `max_epochs` caps every learned recipe's epochs (a reduced run; it keys the cache as well).
+    """
     unknown = [r for r in recipes if r not in RECIPES]
     if unknown:
         raise ValueError(f"unknown real-arm recipe(s) {unknown}; known: {sorted(RECIPES)}")
@@ -102,20 +117,25 @@ def run_real(shared_dir: str | Path, work_dir: str | Path, recipes: Sequence[str
     validation = import_split(shared_dir, "validation", work / "recordings")
     logs = [log_ for split in ("train", "validation") for log_ in real_logs(shared_dir, split)]
     hashes = [x.sha256 for x in logs]
+    residual = fit_residual(train)
+    aligned = [align_labels(r, residual) for r in validation]
+    leads = {"train": _leads(train, residual), "validation": _leads(validation, residual)}
     results = []
     for name in recipes:
         recipe = RECIPES[name]
+        if recipe.learned and max_epochs is not None:
+            recipe = dataclasses.replace(recipe, options={**recipe.options, "max_epochs": max_epochs})
         own = OWN_THRESHOLD["mob" if recipe.detector == "mob" else "mnn"]
         per_seed = {s: recipe_scores(recipe, s, train, validation, work / "models", hashes, threads, log)
                     for s in (seeds if recipe.learned else seeds[:1])}
-        rows = [seed_figures(s, *per_seed[s], train, validation, own).to_json() for s in per_seed]
+        rows = [seed_figures(s, *per_seed[s], train, validation, own, aligned).to_json() for s in per_seed]
         results.append(RecipeResult(name=name, summary=recipe.summary, command=recipe.cli,
                                     members=[f"s{s}" for s in per_seed], seeds=rows))
         if name in ensembles and recipe.learned:
-            pair = _ensembles(name, per_seed, train, validation)
+            pair = _ensembles(name, per_seed, train, validation, aligned)
             if pair is not None:
                 results.append(pair)
     return RealResult(command=command, commit=git_commit(),
                       generated_utc=_dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
                       data=[{"split": x.split, "file": x.path.name, "sha256": x.sha256} for x in logs],
-                      seeds=list(seeds), recipes=results)
+                      seeds=list(seeds), label_lead_ms=leads, recipes=results)

@@ -1,0 +1,109 @@
+"""Judging detectors on real logs: event counting, FP-budget operating points, label alignment, options."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pipelines.data.recording import SIGNALS, Recording, RecordingHeader
+from pipelines.evaluate import evaluate_many
+from pipelines.experiments.real_labels import align_labels, response_onsets
+from pipelines.experiments.real_metrics import figures, real_report, threshold_for_budget
+from pipelines.features import MinMaxScaler
+from pipelines.models.mob import MOBConfig, MOBFrictionDetector, MOBState
+from pipelines.train.config import resolve_config
+from pipelines.train.data import WindowDataModule, after_onset
+from pipelines.train.mob_fit import budget_k
+
+RATE_HZ = 100.0
+
+
+def recording(label: np.ndarray, tau_mob: np.ndarray | None = None, seg: np.ndarray | None = None,
+              seed: int = 0) -> Recording:
+    """A 100 Hz recording with the given label; small random motion, τ_MOB as given (else noise)."""
+    n = len(label)
+    rng = np.random.default_rng(seed)
+    dq = rng.normal(0, 0.3, (n, 6))
+    signals = {"q": np.cumsum(dq, axis=0) / RATE_HZ, "dq": dq, "q_d": np.zeros((n, 6)), "dq_d": dq.copy(),
+               "tau_m": np.zeros((n, 6)),
+               "tau_mob": tau_mob if tau_mob is not None else rng.normal(0, 1, (n, 6))}
+    segments = np.zeros(n, dtype=bool) if seg is None else seg.copy()
+    segments[0] = True
+    header = RecordingHeader(serial="REAL-T", robot_model="m0609", urdf_sha256="d" * 64, tool_mass_kg=0.0,
+                             rate_hz=RATE_HZ, scenario="collision", source="import", observer_gain=(20.0,) * 6)
+    return Recording(header, np.arange(n) / RATE_HZ, {s: signals[s].astype(np.float32) for s in SIGNALS},
+                     np.asarray(label, dtype=bool), segments)
+
+
+def test_an_event_cut_by_an_observer_restart_counts_once_as_the_labels_do():
+    label = np.zeros(2000, dtype=bool)
+    label[500:560] = True
+    seg = np.zeros(2000, dtype=bool)
+    seg[530] = True  # a seg_break inside the labelled run
+    rec = recording(label, seg=seg)
+    score = np.where(label, 0.999, 0.0).astype(np.float32)
+    generic = evaluate_many([(score, label, 0.0, seg)], threshold=0.99, cf_ms=10, dt_s=0.01)
+    assert generic.events == 2
+    real = figures([score], [rec], 0.99)
+    assert (real.events, real.missed, real.false_positives) == (1, 0, 0)
+    assert real.dd_median_ms == 0.0
+
+
+def test_the_budget_threshold_is_the_lowest_that_keeps_the_false_alarms_within_it():
+    rng = np.random.default_rng(3)
+    n = 36000  # 6 minutes at 100 Hz
+    label = np.zeros(n, dtype=bool)
+    for onset in range(1000, n - 1000, 1500):
+        label[onset:onset + 50] = True
+    score = np.clip(rng.beta(1, 30, n) + label * 0.5, 0, 1).astype(np.float32)
+    rec = recording(label)
+    threshold = threshold_for_budget([score], [rec], 30.0)
+    assert real_report([score], [rec], threshold).fpn_per_hour <= 30.0
+    lower = np.nextafter(np.float32(threshold), np.float32(0))
+    free = score[~label]
+    below = free[free < threshold].max()
+    assert real_report([score], [rec], float(min(lower, below))).fpn_per_hour > 30.0
+
+
+def test_labels_move_to_the_torque_response():
+    n = 1000
+    label = np.zeros(n, dtype=bool)
+    label[300:380] = True
+    tau = np.random.default_rng(1).normal(0, 0.1, (n, 6))
+    tau[312:380, 2] += 5.0  # the torque responds 12 samples (120 ms) after the switch
+    rec = recording(label, tau_mob=tau)
+    residual = MOBFrictionDetector(MOBConfig(policy="paper"),
+                                   MOBState(np.zeros((5, 6)), np.full((2, 6), 0.1), np.ones((2, 6)),
+                                            np.ones((2, 6))))
+    onsets, response = response_onsets(rec, residual)
+    assert onsets.tolist() == [300] and response.tolist() == [312]
+    aligned = align_labels(rec, residual)
+    assert np.flatnonzero(aligned.collision)[[0, -1]].tolist() == [312, 379]
+    assert rec.collision[300]  # the original is untouched
+
+
+def test_onset_ignore_leaves_out_the_first_windows_of_every_label():
+    label = np.zeros(600, dtype=bool)
+    label[100:200] = True
+    label[400:450] = True
+    assert np.flatnonzero(after_onset(label, 10)).tolist() == [*range(100, 110), *range(400, 410)]
+    rec = recording(label)
+    plain = WindowDataModule([rec], "ver4", resolve_config(val_fraction=0.0))
+    skipped = WindowDataModule([rec], "ver4", resolve_config(val_fraction=0.0, onset_ignore_ms=100.0))
+    assert len(plain.train_set) - len(skipped.train_set) == 20
+    assert int(plain.train_set.labels.sum()) - int(skipped.train_set.labels.sum()) == 20
+
+
+def test_a_quantile_scaler_is_not_stretched_by_outliers():
+    samples = np.random.default_rng(2).normal(0, 1, (10000, 6, 4))
+    samples[0, 0, 0] = 500.0
+    extremes = MinMaxScaler.fit("ver4", samples)
+    robust = MinMaxScaler.fit("ver4", samples, quantile=0.001)
+    assert extremes.maximum[0, 0] == 500.0
+    assert 2.5 < robust.maximum[0, 0] < 4.0
+    assert np.all(np.abs(robust.transform(samples[1:100])) < 2)
+
+
+def test_the_budget_k_is_the_smallest_within_budget_else_the_largest():
+    table = [{"k": 2.0, "fpn_per_hour": 900.0}, {"k": 4.0, "fpn_per_hour": 29.0}, {"k": 6.0, "fpn_per_hour": 3.0}]
+    assert budget_k(table, 30.0) == 4.0
+    assert budget_k(table, 1.0) == 6.0
