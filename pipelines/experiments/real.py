@@ -60,8 +60,6 @@ RECIPES: dict[str, Recipe] = {r.name: r for r in (
            _TRAIN + " --onset-ignore-ms 100"),
     Recipe("response-labels", "mnn", {}, "labels start at the torque response, not at the switch "
            "(pipelines.experiments.real_labels)", _TRAIN + " on relabelled logs", labels="response"),
-    Recipe("response-full", "mnn", {"val_fraction": 0.0}, "response labels and no validation share",
-           _TRAIN + " --val-fraction 0 on relabelled logs", labels="response"),
     Recipe("robust-scaler", "mnn", {"scaler_quantile": 0.001},
            "scale on the 0.1 / 99.9 % quantiles, not the extremes", _TRAIN + " --scaler-quantile 0.001"),
     Recipe("paper-batch", "mnn", {"batch_size": 1000},

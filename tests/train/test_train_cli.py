@@ -47,3 +47,16 @@ def test_fleet_train_mob_goes_through_the_registry(tmp_path):
     det = load_detector(tmp_path / "mob")
     assert det.type_name == "mob"
     assert (tmp_path / "mob" / "train_config.json").is_file()
+    assert det.cfg.policy == "budget" and det.cfg.fp_budget_per_h == 30.0  # the default holds an FP budget
+    assert det.state.k is not None
+
+
+def test_fleet_train_mob_takes_a_policy_and_refuses_an_unknown_one(tmp_path):
+    path = write_recording(synthetic_recording(seconds=10.0), tmp_path / "rec.parquet")
+    result = runner.invoke(app, ["train", "--detector", "mob", "--mob-policy", "paper", "--data", str(path),
+                                 "--out", str(tmp_path / "mob")])
+    assert result.exit_code == 0, result.output
+    assert load_detector(tmp_path / "mob").cfg.policy == "paper"
+    result = runner.invoke(app, ["train", "--detector", "mob", "--mob-policy", "magic", "--data", str(path),
+                                 "--out", str(tmp_path / "mob2")])
+    assert result.exit_code == 2 and "unknown policy 'magic'" in result.output
