@@ -169,6 +169,7 @@ def real_cmd(
     command = f"fleet experiment real --seeds {seeds} --out {out}" + ("" if recipes == "all" else
                                                                        f" --recipes {recipes}")
     command += "" if max_epochs is None else f" --max-epochs {max_epochs}"
+    command += "" if notes is None else f" --notes {notes}"
     console = Console()
     with user_errors(RealLogsMissing, RecordingError, DetectorError, TrainConfigError, ValueError):
         result = run_real(shared or shared_folder(), work, names, list(range(1, seeds + 1)), command,

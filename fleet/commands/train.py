@@ -25,7 +25,7 @@ def train_cmd(
     threads: int = typer.Option(2, "--threads", min=1, help="torch CPU threads"),
     val_fraction: float | None = typer.Option(None, "--val-fraction", min=0.0, max=0.99,
                                               help="last share of each recording held out for the best "
-                                              "checkpoint (default 0.15; 0 = train on all, last epoch)"),
+                                              "checkpoint (default 0: train on all, as the paper)"),
     onset_ignore_ms: float | None = typer.Option(None, "--onset-ignore-ms", min=0.0,
                                                  help="leave out training windows this long after a labelled "
                                                  "onset (hand-switch labels rise before the torque)"),

@@ -50,20 +50,26 @@ class Recipe:
         return self.detector != "mob"
 
 
+#: What the shipped recipe differs in from today's defaults; every one-change variant keeps it.
+_SHIPPED = {"val_fraction": 0.15}
 _TRAIN = "fleet train --data <train split> --detector mnn --input ver4 --seed S"
 RECIPES: dict[str, Recipe] = {r.name: r for r in (
-    Recipe("shipped", "mnn", {}, "the paper's recipe as `fleet train` ships it (fast preset)", _TRAIN),
+    Recipe("shipped", "mnn", {"val_fraction": 0.15},
+           "the paper's recipe as `fleet train` shipped it (fast preset, last 15 % of each log held out for the "
+           "best epoch)", _TRAIN + " --val-fraction 0.15"),
     Recipe("full-data", "mnn", {"val_fraction": 0.0},
-           "no time-split validation share: train on all of each log, last epoch", _TRAIN + " --val-fraction 0"),
-    Recipe("onset-ignore", "mnn", {"onset_ignore_ms": 100.0},
+           "no time-split validation share: train on all of each log (now the default)", _TRAIN),
+    Recipe("onset-ignore", "mnn", {**_SHIPPED, "onset_ignore_ms": 100.0},
            "leave out windows in the first 100 ms of a label (switch ahead of torque)",
-           _TRAIN + " --onset-ignore-ms 100"),
-    Recipe("response-labels", "mnn", {}, "labels start at the torque response, not at the switch "
-           "(pipelines.experiments.real_labels)", _TRAIN + " on relabelled logs", labels="response"),
-    Recipe("robust-scaler", "mnn", {"scaler_quantile": 0.001},
-           "scale on the 0.1 / 99.9 % quantiles, not the extremes", _TRAIN + " --scaler-quantile 0.001"),
-    Recipe("paper-batch", "mnn", {"batch_size": 1000},
-           "the paper's batch of 1000 (fast preset otherwise)", _TRAIN + " --batch-size 1000"),
+           _TRAIN + " --val-fraction 0.15 --onset-ignore-ms 100"),
+    Recipe("response-labels", "mnn", dict(_SHIPPED), "labels start at the torque response, not at the switch "
+           "(pipelines.experiments.real_labels)", _TRAIN + " --val-fraction 0.15 on relabelled logs",
+           labels="response"),
+    Recipe("robust-scaler", "mnn", {**_SHIPPED, "scaler_quantile": 0.001},
+           "scale on the 0.1 / 99.9 % quantiles, not the extremes",
+           _TRAIN + " --val-fraction 0.15 --scaler-quantile 0.001"),
+    Recipe("paper-batch", "mnn", {**_SHIPPED, "batch_size": 1000},
+           "the paper's batch of 1000 (fast preset otherwise)", _TRAIN + " --val-fraction 0.15 --batch-size 1000"),
     Recipe("mob-paper", "mob", {"policy": "paper"},
            "MOB + friction, thresholds 25 % / 100 % of the max training error (eq. 18)",
            "fleet train --detector mob --mob-policy paper"),

@@ -46,6 +46,11 @@ def _cells(figs: Sequence[RealFigures]) -> list[str]:
             _seeds([f.fpn_per_hour for f in figs])]
 
 
+def _cf_cells(figs: Sequence[RealFigures]) -> str:
+    return (f"{_seeds([f.missed for f in figs])} | {_seeds([f.dd_median_ms for f in figs])} | "
+            f"{_seeds([f.fpn_per_hour for f in figs])}")
+
+
 def _find(result: RealResult, name: str) -> RecipeResult | None:
     return next((r for r in result.recipes if r.name == name), None)
 
@@ -54,22 +59,23 @@ def _main_table(result: RealResult) -> list[str]:
     lines = ["| detector | operating point | missed / events | DD median ms | DD p95 ms | FPn/h | "
              "missed, CF 30 ms | DD median, CF | FPn/h, CF | ROC-AUC |",
              "|---|---|---|---|---|---|---|---|---|---|"]
-    points: tuple[tuple[str, Pick, Pick], ...] = (
+    points: tuple[tuple[str, Pick, Pick | None], ...] = (
         ("own threshold", lambda s: s.shipped, lambda s: s.shipped_cf),
         (f"calibrated on train, ≤ {result.fp_budget_per_h:g}/h", lambda s: s.calibrated,
-         lambda s: s.calibrated_cf))
+         lambda s: s.calibrated_cf),
+        (f"matched on validation, {result.fp_budget_per_h:g}/h", lambda s: s.matched, None),
+        ("matched on validation, 100/h", lambda s: s.matched_wide, None))
     for name, role in MAIN_ROWS:
         recipe = _find(result, name)
         if recipe is None:
             continue
         figs = recipe.figures()
         for label, plain, cf in points:
-            a, b = [plain(s) for s in figs], [cf(s) for s in figs]
+            a = [plain(s) for s in figs]
             cells = _cells(a)
+            with_cf = "– | – | –" if cf is None else _cf_cells([cf(s) for s in figs])
             lines.append(f"| **{role}** ({name}, {', '.join(recipe.members)}) | {label} | {cells[0]} | {cells[1]} | "
-                         f"{cells[2]} | {cells[3]} | {_seeds([f.missed for f in b])} | "
-                         f"{_seeds([f.dd_median_ms for f in b])} | {_seeds([f.fpn_per_hour for f in b])} | "
-                         f"{_seeds([f.roc_auc for f in a], '{:.3f}')} |")
+                         f"{cells[2]} | {cells[3]} | {with_cf} | {_seeds([f.roc_auc for f in a], '{:.3f}')} |")
     return lines
 
 
