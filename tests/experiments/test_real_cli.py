@@ -32,7 +32,7 @@ def test_the_page_states_command_tolerance_hashes_and_a_row_per_detector(real_pa
     page, result = real_page
     assert "fleet experiment real --seeds 1" in page and "Onset tolerance **200 ms**" in page
     assert all(d["sha256"] in page for d in result.data) and len(result.data) == 10
-    assert page.count("| **MOB + friction") == 4
+    assert page.count("| **MOB + friction") == 8  # two detectors, four operating points each
     assert "[real_transfer.md](real_transfer.md)" in page
 
 
