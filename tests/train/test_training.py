@@ -8,6 +8,7 @@ from train_fixtures import synthetic_recording
 
 from pipelines.models import MNNDetector, load_detector
 from pipelines.train import TRAIN_CONFIG_FILE, TrainConfigError, fit_neural, train_detector
+from pipelines.train.config import resolve_config
 
 FAST = {"batch_size": 64, "num_threads": 1}
 
@@ -78,3 +79,8 @@ def test_bad_options_are_refused(separable_recording):
         train_detector("mnn", "ver4", [separable_recording], None, epochs=3)
     with pytest.raises(TrainConfigError, match="unknown detector 'svm'"):
         train_detector("svm", "ver4", [separable_recording], None)
+
+
+def test_both_presets_train_on_every_window_as_the_paper_does():
+    assert resolve_config("fast").val_fraction == 0.0 and resolve_config("paper").val_fraction == 0.0
+    assert resolve_config("fast", val_fraction=0.15).val_fraction == 0.15  # still available
