@@ -150,7 +150,8 @@ def recipe_scores(recipe: Recipe, seed: int, train: Sequence[Recording], validat
     return out[0], out[1]
 
 
-POINTS = ("shipped", "shipped_cf", "calibrated", "calibrated_cf", "matched", "matched_wide", "from_response")
+POINTS = ("shipped", "shipped_cf", "calibrated", "calibrated_cf", "matched", "matched_wide", "from_response",
+          "matched_cf", "matched_wide_cf")
 #: A wider matched budget: the validation logs hold 0.1 free-motion hours, so 30/h is 3 false alarms.
 WIDE_BUDGET_PER_H = 100.0
 
@@ -167,6 +168,8 @@ class SeedFigures:
     matched: RealFigures
     matched_wide: RealFigures
     from_response: RealFigures
+    matched_cf: RealFigures
+    matched_wide_cf: RealFigures
 
     def to_json(self) -> dict[str, Any]:
         """Return the figures as plain JSON, one object per operating point."""
@@ -186,6 +189,7 @@ def seed_figures(seed: int, train_scores: Sequence[np.ndarray], val_scores: Sequ
 
     `aligned` are the validation logs with labels starting at the torque response
     (pipelines.experiments.real_labels): `from_response` is the wide matched point judged on them.
+    The `_cf` points choose their threshold with the CF on (a CF tuned to the false-alarm budget).
     """
     t_plain = threshold_for_budget(train_scores, train, budget_per_h)
     t_cf = threshold_for_budget(train_scores, train, budget_per_h, CF_MS)
@@ -195,4 +199,6 @@ def seed_figures(seed: int, train_scores: Sequence[np.ndarray], val_scores: Sequ
                        calibrated=figures(val_scores, validation, t_plain),
                        calibrated_cf=figures(val_scores, validation, t_cf, CF_MS),
                        matched=at_budget(val_scores, validation, budget_per_h), matched_wide=wide,
-                       from_response=figures(val_scores, aligned, wide.threshold))
+                       from_response=figures(val_scores, aligned, wide.threshold),
+                       matched_cf=at_budget(val_scores, validation, budget_per_h, CF_MS),
+                       matched_wide_cf=at_budget(val_scores, validation, WIDE_BUDGET_PER_H, CF_MS))

@@ -59,12 +59,12 @@ def _main_table(result: RealResult) -> list[str]:
     lines = ["| detector | operating point | missed / events | DD median ms | DD p95 ms | FPn/h | "
              "missed, CF 30 ms | DD median, CF | FPn/h, CF | ROC-AUC |",
              "|---|---|---|---|---|---|---|---|---|---|"]
-    points: tuple[tuple[str, Pick, Pick | None], ...] = (
+    points: tuple[tuple[str, Pick, Pick], ...] = (
         ("own threshold", lambda s: s.shipped, lambda s: s.shipped_cf),
         (f"calibrated on train, ≤ {result.fp_budget_per_h:g}/h", lambda s: s.calibrated,
          lambda s: s.calibrated_cf),
-        (f"matched on validation, {result.fp_budget_per_h:g}/h", lambda s: s.matched, None),
-        ("matched on validation, 100/h", lambda s: s.matched_wide, None))
+        (f"matched on validation, {result.fp_budget_per_h:g}/h", lambda s: s.matched, lambda s: s.matched_cf),
+        ("matched on validation, 100/h", lambda s: s.matched_wide, lambda s: s.matched_wide_cf))
     for name, role in MAIN_ROWS:
         recipe = _find(result, name)
         if recipe is None:
@@ -73,7 +73,7 @@ def _main_table(result: RealResult) -> list[str]:
         for label, plain, cf in points:
             a = [plain(s) for s in figs]
             cells = _cells(a)
-            with_cf = "– | – | –" if cf is None else _cf_cells([cf(s) for s in figs])
+            with_cf = _cf_cells([cf(s) for s in figs])
             lines.append(f"| **{role}** ({name}, {', '.join(recipe.members)}) | {label} | {cells[0]} | {cells[1]} | "
                          f"{cells[2]} | {cells[3]} | {with_cf} | {_seeds([f.roc_auc for f in a], '{:.3f}')} |")
     return lines
@@ -145,7 +145,9 @@ def _header(result: RealResult) -> list[str]:
              "per-joint thresholds for MOB; *calibrated on train* = the lowest threshold whose FPn/h on the "
              f"training logs' free motion is ≤ {result.fp_budget_per_h:g} (chosen without and with CF), then "
              "judged on validation; *matched on validation* = the threshold that spends that budget on the "
-             "validation logs themselves (comparison at equal false alarms, not a deployable setting).", ""]
+             "validation logs themselves (comparison at equal false alarms, not a deployable setting). The CF "
+             "columns choose their own threshold with the CF on (calibrated and matched rows): a CF tuned to "
+             "the same false-alarm budget.", ""]
     return lines
 
 
