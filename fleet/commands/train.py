@@ -23,9 +23,9 @@ def train_cmd(
     batch_size: int | None = typer.Option(None, "--batch-size", min=2, help="override the preset's batch"),
     lr: float | None = typer.Option(None, "--lr", help="override the preset's learning rate"),
     threads: int = typer.Option(2, "--threads", min=1, help="torch CPU threads"),
-    val_fraction: float | None = typer.Option(None, "--val-fraction", min=0.0, max=0.99,
+    val_fraction: float = typer.Option(0.0, "--val-fraction", min=0.0, max=0.99,
                                               help="last share of each recording held out for the best "
-                                              "checkpoint (default 0: train on all, as the paper)"),
+                                              "checkpoint (0: train on all, as the paper; docs/real.md)"),
     onset_ignore_ms: float | None = typer.Option(None, "--onset-ignore-ms", min=0.0,
                                                  help="leave out training windows this long after a labelled "
                                                  "onset (hand-switch labels rise before the torque)"),

@@ -58,7 +58,7 @@ RECIPES: dict[str, Recipe] = {r.name: r for r in (
            "the paper's recipe as `fleet train` shipped it (fast preset, last 15 % of each log held out for the "
            "best epoch)", _TRAIN + " --val-fraction 0.15"),
     Recipe("full-data", "mnn", {"val_fraction": 0.0},
-           "no time-split validation share: train on all of each log (now the default)", _TRAIN),
+           "no time-split validation share: train on all of each log (now `fleet train`'s default)", _TRAIN),
     Recipe("onset-ignore", "mnn", {**_SHIPPED, "onset_ignore_ms": 100.0},
            "leave out windows in the first 100 ms of a label (switch ahead of torque)",
            _TRAIN + " --val-fraction 0.15 --onset-ignore-ms 100"),

@@ -4,10 +4,11 @@ Two presets: 'fast' (the default: batch 512, Adam lr 1e-3 with a per-step cosine
 40 epochs) and 'paper' (reference/003 §II-E: batch 1000, Adam lr 1e-5 constant, 500 epochs). Any
 field can be overridden; the resolved config is written beside every trained model.
 
-Both train on every window of the recordings, as the paper does (val_fraction 0; the best
-checkpoint is then the lowest training loss). Holding back the last 15 % of each recording to pick
-the best epoch cost detection on the real M0609 at equal false alarms (docs/real.md: ROC-AUC 0.928–
-0.935 against 0.939–0.942 over three seeds, more misses at 100 FPn/h).
+By default the last 15 % of each recording is held out to pick the best epoch (val_fraction 0.15),
+which keeps the twin's committed baselines and experiments reproducible. `fleet train` trains on
+every window instead (val_fraction 0, as the paper does; the best checkpoint is then the lowest
+training loss): holding the share back cost detection on the real M0609 at equal false alarms
+(docs/real.md: ROC-AUC 0.928–0.935 against 0.939–0.942 over three seeds, more misses at 100 FPn/h).
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ class TrainConfig(BaseModel):
     betas: tuple[float, float] = (0.9, 0.999)
     adam_eps: float = Field(default=1e-8, gt=0)
     weight_decay: float = Field(default=0.0, ge=0)
-    val_fraction: float = Field(default=0.0, ge=0, lt=1, description="last share of each recording, by time, "
+    val_fraction: float = Field(default=0.15, ge=0, lt=1, description="last share of each recording, by time, "
                                 "held out to pick the best epoch (0: train on all, as the paper does)")
     val_batch_size: int = Field(default=65536, ge=1)
     onset_ignore_ms: float = Field(default=0.0, ge=0, description="leave out training windows ending this long "

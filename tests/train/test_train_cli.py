@@ -24,6 +24,8 @@ def test_fleet_train_writes_a_loadable_detector(tmp_path):
     assert det.input_version == "ver3" and det.seed == 3
     resolved = json.loads((tmp_path / "model" / "train_config.json").read_text())
     assert [d["samples"] for d in resolved["data"]] == [6000, 3000]
+    training = resolved["config"]["training"]
+    assert training["config"]["val_fraction"] == 0.0 and training["val_windows"] == 0  # every window trains
     p = det.score(rec)
     assert p.shape == (len(rec),) and np.isfinite(p).all()
 

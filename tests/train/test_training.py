@@ -81,6 +81,6 @@ def test_bad_options_are_refused(separable_recording):
         train_detector("svm", "ver4", [separable_recording], None)
 
 
-def test_both_presets_train_on_every_window_as_the_paper_does():
-    assert resolve_config("fast").val_fraction == 0.0 and resolve_config("paper").val_fraction == 0.0
-    assert resolve_config("fast", val_fraction=0.15).val_fraction == 0.15  # still available
+def test_the_api_default_keeps_its_validation_share_for_the_twin_baselines():
+    assert resolve_config("fast").val_fraction == 0.15 and resolve_config("paper").val_fraction == 0.15
+    assert resolve_config("fast", val_fraction=0.0).val_fraction == 0.0
