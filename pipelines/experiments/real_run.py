@@ -20,7 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from pipelines.data.recording import Recording
 from pipelines.experiments.real import FP_BUDGET_PER_H, RECIPES, SeedFigures, recipe_scores, seed_figures
 from pipelines.experiments.real_labels import align_labels, fit_residual, label_leads
-from pipelines.experiments.real_logs import import_split, real_logs
+from pipelines.experiments.real_logs import RealLogsMissing, import_split, real_logs
 from pipelines.experiments.real_metrics import CF_MS, GRACE_MS, ONSET_TOLERANCE_MS
 from pipelines.experiments.runner import git_commit
 
@@ -82,6 +82,15 @@ def _leads(recordings: Sequence[Recording], residual: Any) -> list[float]:
     return [float(leads.size), *(float(v) for v in np.percentile(leads, [10, 25, 50, 75, 90]))]
 
 
+def _sample_leads(shared_dir: str | Path, work: Path) -> dict[str, list[float]]:
+    """The label lead on the no-payload sample (friction fitted on its free-motion log), if it is there."""
+    try:
+        collision, free = import_split(shared_dir, "sample", work / "recordings")
+    except RealLogsMissing:
+        return {}
+    return {"sample (no payload)": _leads([collision], fit_residual([free]))}
+
+
 def _ensembles(name: str, per_seed: dict[int, tuple[list[np.ndarray], list[np.ndarray]]],
                train: Sequence[Recording], validation: Sequence[Recording],
                aligned: Sequence[Recording]) -> RecipeResult | None:
@@ -119,7 +128,8 @@ def run_real(shared_dir: str | Path, work_dir: str | Path, recipes: Sequence[str
     hashes = [x.sha256 for x in logs]
     residual = fit_residual(train)
     aligned = [align_labels(r, residual) for r in validation]
-    leads = {"train": _leads(train, residual), "validation": _leads(validation, residual)}
+    leads = {"train": _leads(train, residual), "validation": _leads(validation, residual),
+             **_sample_leads(shared_dir, work)}
     results = []
     for name in recipes:
         recipe = RECIPES[name]
