@@ -9,6 +9,7 @@ from pathlib import Path
 import typer
 from rich.console import Console
 
+from fleet.commands.experiment_real import real_cmd
 from fleet.errors import user_errors
 from pipelines.data.recording import RecordingError
 from pipelines.experiments.datasets import ExperimentDataError
@@ -21,6 +22,7 @@ experiment_app = typer.Typer(
     help="Regenerate reference/003's tables on twin units, next to the paper's numbers.",
     no_args_is_help=True,
 )
+experiment_app.command("real")(real_cmd)
 
 _DEFAULTS = {"robot": "ur5", "serial": "EXP-U1", "fleet_seed": 1}
 

@@ -1,0 +1,179 @@
+"""docs/real.md from a `RealResult`: the detector table, the delay ablation, provenance and data hashes."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from pipelines.experiments.real import SeedFigures
+from pipelines.experiments.real_metrics import RealFigures
+from pipelines.experiments.real_run import RealResult, RecipeResult
+
+__all__ = ["render_real", "ABLATION", "MAIN_ROWS"]
+
+#: The rows of the detector table, in order: (recipe result name, role).
+MAIN_ROWS: tuple[tuple[str, str], ...] = (
+    ("shipped", "paper's recipe as shipped"),
+    ("full-data", "fixed recipe"),
+    ("full-data+ensemble", "best recipe"),
+    ("shipped+ensemble", "shipped, AND ensemble"),
+    ("mob-paper", "MOB + friction, paper thresholds"),
+    ("mob-ksigma", "MOB + friction, k·σ for event F1"),
+    ("mob-budget", "MOB + friction, k·σ for the FP budget (new default)"),
+)
+#: The one-change variants of the shipped recipe that the ablation compares.
+ABLATION: tuple[str, ...] = ("shipped", "full-data", "onset-ignore", "response-labels", "robust-scaler", "paper-batch")
+
+Pick = Callable[[SeedFigures], RealFigures]
+
+
+def _seeds(values: Sequence[float | None], fmt: str = "{:.0f}") -> str:
+    shown = ["–" if v is None else fmt.format(v) for v in values]
+    return " / ".join(shown)
+
+
+def _median(values: Sequence[float | None]) -> float | None:
+    known = [v for v in values if v is not None]
+    return float(np.median(known)) if known else None
+
+
+def _cells(figs: Sequence[RealFigures]) -> list[str]:
+    events = figs[0].events
+    return [f"{_seeds([f.missed for f in figs])} / {events}" if len(figs) == 1 else
+            f"{_seeds([f.missed for f in figs])} of {events}",
+            _seeds([f.dd_median_ms for f in figs]), _seeds([f.dd_p95_ms for f in figs]),
+            _seeds([f.fpn_per_hour for f in figs])]
+
+
+def _cf_cells(figs: Sequence[RealFigures]) -> str:
+    return (f"{_seeds([f.missed for f in figs])} | {_seeds([f.dd_median_ms for f in figs])} | "
+            f"{_seeds([f.fpn_per_hour for f in figs])}")
+
+
+def _find(result: RealResult, name: str) -> RecipeResult | None:
+    return next((r for r in result.recipes if r.name == name), None)
+
+
+def _main_table(result: RealResult) -> list[str]:
+    lines = ["| detector | operating point | missed / events | DD median ms | DD p95 ms | FPn/h | "
+             "missed, CF 30 ms | DD median, CF | FPn/h, CF | ROC-AUC |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    points: tuple[tuple[str, Pick, Pick], ...] = (
+        ("own threshold", lambda s: s.shipped, lambda s: s.shipped_cf),
+        (f"calibrated on train, ≤ {result.fp_budget_per_h:g}/h", lambda s: s.calibrated,
+         lambda s: s.calibrated_cf),
+        (f"matched on validation, {result.fp_budget_per_h:g}/h", lambda s: s.matched, lambda s: s.matched_cf),
+        ("matched on validation, 100/h", lambda s: s.matched_wide, lambda s: s.matched_wide_cf))
+    for name, role in MAIN_ROWS:
+        recipe = _find(result, name)
+        if recipe is None:
+            continue
+        figs = recipe.figures()
+        for label, plain, cf in points:
+            a = [plain(s) for s in figs]
+            cells = _cells(a)
+            with_cf = _cf_cells([cf(s) for s in figs])
+            lines.append(f"| **{role}** ({name}, {', '.join(recipe.members)}) | {label} | {cells[0]} | {cells[1]} | "
+                         f"{cells[2]} | {cells[3]} | {with_cf} | {_seeds([f.roc_auc for f in a], '{:.3f}')} |")
+    return lines
+
+
+def _ablation(result: RealResult) -> list[str]:
+    lines = [f"| recipe | one change from the shipped recipe | @{result.fp_budget_per_h:g}/h: missed | DD median | "
+             "@100/h: missed | DD median | DD p95 | DD median from the torque response | ROC-AUC | "
+             "@0.99: missed | DD median | FPn/h |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for name in ABLATION:
+        recipe = _find(result, name)
+        if recipe is None:
+            continue
+        figs = recipe.figures()
+        m, w, r, own = ([getattr(s, k) for s in figs] for k in ("matched", "matched_wide", "from_response",
+                                                                  "shipped"))
+        lines.append(f"| {name} ({', '.join(recipe.members)}) | {recipe.summary} | "
+                     f"{_seeds([f.missed for f in m])} | {_seeds([f.dd_median_ms for f in m])} | "
+                     f"{_seeds([f.missed for f in w])} | {_seeds([f.dd_median_ms for f in w])} | "
+                     f"{_seeds([f.dd_p95_ms for f in w])} | {_seeds([f.dd_median_ms for f in r])} | "
+                     f"{_seeds([f.roc_auc for f in w], '{:.3f}')} | {_seeds([f.missed for f in own])} | "
+                     f"{_seeds([f.dd_median_ms for f in own])} | {_seeds([f.fpn_per_hour for f in own])} |")
+    return lines
+
+
+def _shares(result: RealResult) -> list[str]:
+    """One line per variant: its change of missed events and median DD at 100/h against the shipped recipe."""
+    base = _find(result, "shipped")
+    if base is None:
+        return []
+    ref = [s.matched_wide for s in base.figures()]
+    ref_missed, ref_dd = _median([f.missed for f in ref]), _median([f.dd_median_ms for f in ref])
+    lines = []
+    for name in ABLATION[1:]:
+        recipe = _find(result, name)
+        if recipe is None or ref_missed is None or ref_dd is None:
+            continue
+        w = [s.matched_wide for s in recipe.figures()]
+        missed, dd = _median([f.missed for f in w]), _median([f.dd_median_ms for f in w])
+        if missed is None or dd is None:
+            continue
+        lines.append(f"- {name}: {missed - ref_missed:+.0f} missed, {dd - ref_dd:+.0f} ms median DD at 100 FPn/h "
+                     f"(median over seeds, against the shipped recipe's {ref_missed:.0f} and {ref_dd:.0f} ms).")
+    return lines
+
+
+def _leads(result: RealResult) -> list[str]:
+    lines = []
+    for split, values in result.label_lead_ms.items():
+        if len(values) == 6:
+            lines.append(f"- {split}: {values[0]:.0f} events with a torque response found; label lead (response − "
+                         f"switch onset) percentiles 10/25/50/75/90 = "
+                         f"{' / '.join(f'{v:.0f}' for v in values[1:])} ms.")
+    return lines
+
+
+def _header(result: RealResult) -> list[str]:
+    lines = ["# Detection on the real Doosan M0609 (5 kg tool)", "",
+             "Generated by `" + result.command + "` at commit `" + result.commit + "`, " + result.generated_utc +
+             ". Figures per seed (seeds " + ", ".join(map(str, result.seeds)) + ") separated by ' / ' for "
+             "every trained network (the MOB fit is deterministic: one); the JSON beside this page holds every "
+             "number. Models and scores are cached under the run's --work folder (runs/real), keyed by recipe, "
+             "seed and data hashes; a fresh run trains each network on one thread (about 2–4 min each).", "",
+             "Evaluation: events are the labelled runs of each log file (the README's count; an observer restart "
+             f"inside a run does not split it). Onset tolerance **{result.onset_tolerance_ms:g} ms** (the hand "
+             f"switch rises up to 20 samples before the torque), grace {result.grace_ms:g} ms after the label "
+             "falls; FPn = alarm runs starting outside every detection window, per hour of the time outside them. "
+             f"CF = continuous filter t_c = {result.cf_ms:g} ms (3 samples at 100 Hz). Validation = "
+             "tool5kg_log7–9; nothing of them is seen in training or threshold calibration.", "",
+             "Operating points: *own threshold* = 0.99 for networks (the paper's and `fleet train`'s), the fitted "
+             "per-joint thresholds for MOB; *calibrated on train* = the lowest threshold whose FPn/h on the "
+             f"training logs' free motion is ≤ {result.fp_budget_per_h:g} (chosen without and with CF), then "
+             "judged on validation; *matched on validation* = the threshold that spends that budget on the "
+             "validation logs themselves (comparison at equal false alarms, not a deployable setting). The CF "
+             "columns choose their own threshold with the CF on (calibrated and matched rows): a CF tuned to "
+             "the same false-alarm budget.", ""]
+    return lines
+
+
+def _data(result: RealResult) -> list[str]:
+    lines = ["## Data", "", "| split | file | sha256 |", "|---|---|---|"]
+    lines += [f"| {d['split']} | {d['file']} | `{d['sha256']}` |" for d in result.data]
+    return lines
+
+
+def render_real(result: RealResult, findings: Sequence[str] = ()) -> str:
+    """Return docs/real.md: header, detector table, ablation, findings, sim-to-real link, data hashes."""
+    lines = _header(result)
+    lines += ["## Detectors on the validation logs", "", *_main_table(result), ""]
+    lines += ["## Why the MNN is late: one change at a time", "",
+              "Each variant changes one thing of the shipped recipe; compared at equal false alarms on validation "
+              f"(@{result.fp_budget_per_h:g}/h is 3 false alarms in the 0.1 free-motion hours, so @100/h is "
+              "the steadier point). 'From the torque response' judges the @100/h alarms against labels moved "
+              "to where the joint torques respond (pipelines.experiments.real_labels).", "",
+              *_ablation(result), "", "Shares, measured:", "", *_shares(result), "",
+              "How far the switch label runs ahead of the torque response (k = 3 σ of the friction-compensated "
+              "residual):", "", *_leads(result), ""]
+    if findings:
+        lines += ["## Findings", "", *findings, ""]
+    lines += ["## Sim-to-real", "", "The real arm as a new unit of the product's recipe (twin M0609 source units, "
+              "fine-tuned with the real arm's free motion): see [real_transfer.md](real_transfer.md).", ""]
+    lines += [*_data(result), ""]
+    return "\n".join(lines)
