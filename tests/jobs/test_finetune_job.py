@@ -1,4 +1,6 @@
+import hashlib
 import json
+import shutil
 from pathlib import Path
 
 import pytest
@@ -135,3 +137,15 @@ def test_auto_collision_ratio_reports_each_try_and_the_target_it_searched_for(tr
     written = json.loads((spec.out / "job.json").read_text())
     assert written["reference"]["target_dd_mean_ms"] == pytest.approx(expected)
     assert [t["collision_ratio"] for t in written["tries"]] == [t.collision_ratio for t in result.tries]
+
+
+def test_the_same_job_gives_the_same_model_bytes_wherever_the_baseline_folder_lives(transfer_data, tmp_path):
+    moved = shutil.copytree(transfer_data.baseline_dir, tmp_path / "elsewhere" / transfer_data.baseline_dir.name)
+    gates = _gates(tmp_path)
+    runs = [run_finetune_job(_spec(transfer_data, tmp_path / name, gates=gates)
+                             .model_copy(update={"baseline": base, "max_epochs": 1}))
+            for name, base in (("a", transfer_data.baseline_dir), ("b", moved))]
+    assert all(r.model_path is not None for r in runs)
+    a, b = (hashlib.sha256(r.model_path.read_bytes()).hexdigest() for r in runs)
+    assert a == b
+    assert load_onnx_detector(runs[1].model_path).metadata["baseline"] == transfer_data.baseline_dir.name
