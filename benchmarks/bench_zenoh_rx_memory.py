@@ -5,7 +5,8 @@ Isolates the transport's share of the intake's peak memory (docs/benchmarks.md, 
 at once and discards) receives the same 640 MiB each case: `units` publisher sessions in one process,
 put to in turn, each its share in chunks (BLOCK congestion control, as the uploader does; a put
 returns once queued, so the sessions' transfers overlap). Printed per case: the subscriber's resident
-memory idle, at its peak (VmHWM) and 3 s after every publisher session closed. Memory flat in the number of publishers would show the same peak in every row.
+memory idle, at its peak (VmHWM) and 3 s after every publisher session closed. Memory flat in the
+number of publishers would show the same peak in every row.
 
     .venv/bin/python benchmarks/bench_zenoh_rx_memory.py
 """
