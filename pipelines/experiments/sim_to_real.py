@@ -1,4 +1,4 @@
-"""The real Doosan M0609 as a new unit of the product (sim-to-real transfer; issue 22 item 4).
+"""The real Doosan M0609 as a new unit of the product (sim-to-real transfer).
 
 The product's promise (DESIGN §1): a baseline trained on a few source units, fine-tuned with a new
 unit's free motion only, mixed with source collisions at r_col, detects on that unit. Here the

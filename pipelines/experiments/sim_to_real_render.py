@@ -1,6 +1,6 @@
 """Render the sim-to-real result (JSON) as Markdown: rows per seed, medians per recipe, the verdict, the data.
 
-The verdict per recipe is computed, not written: the goal of issue 22 for a shipped recipe on the
+The verdict per recipe is computed, not written: the goal for a shipped recipe on the
 real validation logs is, at ≤ 30 FPn/h, DF ≤ 2.5 % and median DD ≤ 50 ms; a recipe meets it when the
 median over seeds of its equal-budget operating point does. Hand-written notes (what limits the
 transfer, what was tried) live in `<out stem>.notes.md` beside the output and are included verbatim.
@@ -52,7 +52,7 @@ def _median(values: Sequence[float | None]) -> float | None:
 
 
 def meets_goal(rows: Sequence[Row]) -> bool:
-    """Return whether the seeds' median operating point at the false-alarm budget meets the issue's goal."""
+    """Return whether the seeds' median operating point at the false-alarm budget meets the goal."""
     points = [r.real.at_budget for r in rows if r.real.at_budget is not None]
     if not points or not all(_within(p.fpn_per_hour) for p in points):
         return False
@@ -145,7 +145,7 @@ def render_sim_to_real(result: SimToRealResult, notes: str = "") -> str:
              f"{u['before_s']:g} s before and {u['after_s']:g} s after, each ≥ {u['min_s']:g} s) and the whole "
              "joint_free_log3.", "", "## Per recipe (median over seeds)", ""]
     lines += _summary(result.rows)
-    lines += ["", f"Goal (issue 22): at ≤ {BUDGET_PER_HOUR:g} FPn/h, DF ≤ {GOAL_DF * 100:g} % and median DD ≤ "
+    lines += ["", f"Goal for a shipped recipe on the real arm: at ≤ {BUDGET_PER_HOUR:g} FPn/h, DF ≤ {GOAL_DF * 100:g} % and median DD ≤ "
               f"{GOAL_DD_MS:g} ms.", "", "## Per seed", ""]
     lines += _rows_table(result.rows)
     lines += ["", "## The same twin models on the twin sources' own test set (100 Hz)", ""]
