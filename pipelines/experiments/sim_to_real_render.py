@@ -145,8 +145,8 @@ def render_sim_to_real(result: SimToRealResult, notes: str = "") -> str:
              f"{u['before_s']:g} s before and {u['after_s']:g} s after, each ≥ {u['min_s']:g} s) and the whole "
              "joint_free_log3.", "", "## Per recipe (median over seeds)", ""]
     lines += _summary(result.rows)
-    lines += ["", f"Goal for a shipped recipe on the real arm: at ≤ {BUDGET_PER_HOUR:g} FPn/h, DF ≤ {GOAL_DF * 100:g} % and median DD ≤ "
-              f"{GOAL_DD_MS:g} ms.", "", "## Per seed", ""]
+    lines += ["", f"Goal for a shipped recipe on the real arm: at ≤ {BUDGET_PER_HOUR:g} FPn/h, "
+              f"DF ≤ {GOAL_DF * 100:g} % and median DD ≤ {GOAL_DD_MS:g} ms.", "", "## Per seed", ""]
     lines += _rows_table(result.rows)
     lines += ["", "## The same twin models on the twin sources' own test set (100 Hz)", ""]
     lines += _twin_table(result.rows)
