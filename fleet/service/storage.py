@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 from pathlib import Path
 
+from fleet.transport.chunks import file_sha256
 from registry.config import BlobsConfig, open_blobs
 from registry.errors import IntegrityError
 from registry.fsutil import atomic_writer
@@ -47,7 +48,7 @@ def stage_upload(store: BlobStore, sha256: str, dest: Path) -> Path:
     The copy appears only once complete and checked against the sha256 (IntegrityError if the stored
     object is altered: nothing is left at `dest`); an intact copy already at `dest` is reused.
     """
-    if dest.is_file() and _file_sha256(dest) == sha256:
+    if dest.is_file() and file_sha256(dest) == sha256:
         return dest
     hasher = hashlib.sha256()
     with store.open(sha256) as source, atomic_writer(dest) as sink:
@@ -65,9 +66,3 @@ def staged_path(job_dir: Path, file_name: str) -> Path:
     return job_dir / STAGED_DIR / file_name
 
 
-def _file_sha256(path: Path) -> str:
-    hasher = hashlib.sha256()
-    with open(path, "rb") as handle:
-        while chunk := handle.read(CHUNK_BYTES):
-            hasher.update(chunk)
-    return hasher.hexdigest()

@@ -12,7 +12,6 @@ model from a URDF (batch momentum observer, restarted at every segment start) an
 
 from __future__ import annotations
 
-import hashlib
 import tomllib
 from collections.abc import Callable
 from pathlib import Path
@@ -33,7 +32,7 @@ from pipelines.data.recording import (
     write_recording,
 )
 from pipelines.dynamics.observer import DEFAULT_GAIN, momentum_observer, observer_gain
-from pipelines.dynamics.robot import Tool, load_robot
+from pipelines.dynamics.robot import Tool, file_sha256, load_robot
 from pipelines.typed_files import first_error
 
 MAP_FORMAT_VERSION = 1
@@ -310,14 +309,6 @@ def _required_columns(imap: ImportMap) -> list[str]:
     return names
 
 
-def _file_sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with path.open("rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def _log_arrays(cols: _Columns, imap: ImportMap) -> dict[str, np.ndarray]:
     """Read every mapped column in file order, converted to SI (s, rad, rad/s, Nm, bool)."""
     sig = imap.signals
@@ -361,7 +352,7 @@ def import_log(path: str | Path, imap: ImportMap, urdf: str | Path, *, serial: s
         scenario=scenario or unit.scenario or ("collision" if arrays["collision"].any() else "free_motion"),
         source="import", observer_gain=tuple(float(g) for g in gain),
         session=path.name[:len(path.name) - len(_log_suffix(path))],
-        extra={"import_file": path.name, "import_sha256": _file_sha256(path), "import_map": imap.name,
+        extra={"import_file": path.name, "import_sha256": file_sha256(path), "import_map": imap.name,
                "rows_reordered": int(np.count_nonzero(order != np.arange(len(order)))),
                "segments": int(np.count_nonzero(starts))})
     signals = {k: arrays[k].astype(np.float32) for k in ("q", "dq", "q_d", "dq_d", "tau_m")}

@@ -68,8 +68,9 @@ def resolve_urdf(robot: str | Path) -> Path:
 
 
 def file_sha256(path: Path) -> str:
-    """Return the hex sha256 of a file's bytes."""
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    """Return the hex sha256 of a file's bytes (read in blocks, never the whole file at once)."""
+    with open(path, "rb") as fh:
+        return hashlib.file_digest(fh, "sha256").hexdigest()
 
 
 @dataclass

@@ -23,6 +23,7 @@ from typing import Literal
 
 from pipelines.data.importer import import_file
 from pipelines.data.recording import Recording, RecordingError, read_recording
+from pipelines.dynamics.robot import file_sha256
 
 __all__ = ["REAL_SPLIT", "RealLog", "RealLogsMissing", "import_split", "real_logs"]
 
@@ -54,14 +55,6 @@ class RealLog:
     sha256: str
 
 
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with path.open("rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def real_logs(shared_dir: str | Path, split: RealSplit) -> list[RealLog]:
     """The log files of `split` under `shared_dir`, with their hashes; RealLogsMissing if one is absent."""
     if split not in REAL_SPLIT:
@@ -72,11 +65,11 @@ def real_logs(shared_dir: str | Path, split: RealSplit) -> list[RealLog]:
     missing = [str(p) for p in [urdf, *(root / n for n in names)] if not p.is_file()]
     if missing:
         raise RealLogsMissing(f"real logs of split {split!r} not found: {', '.join(missing)}")
-    return [RealLog(split, root / n, urdf, _sha256(root / n)) for n in names]
+    return [RealLog(split, root / n, urdf, file_sha256(root / n)) for n in names]
 
 
 def _cache_name(log: RealLog, map_path: Path) -> str:
-    key = hashlib.sha256(f"{log.sha256}|{_sha256(map_path)}|{_sha256(log.urdf)}".encode()).hexdigest()
+    key = hashlib.sha256(f"{log.sha256}|{file_sha256(map_path)}|{file_sha256(log.urdf)}".encode()).hexdigest()
     stem = log.path.name.split(".")[0]
     return f"{stem}-{key[:16]}.parquet"
 

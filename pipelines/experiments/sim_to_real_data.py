@@ -17,7 +17,6 @@
 
 from __future__ import annotations
 
-import hashlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,7 +25,7 @@ import numpy as np
 
 from pipelines.data.recording import Recording, RecordingError, read_header, read_recording, write_recording
 from pipelines.data.resample import resample_recording
-from pipelines.dynamics.robot import Tool
+from pipelines.dynamics.robot import Tool, file_sha256
 from pipelines.experiments.datasets import _is_cached, _run_jobs, cache_path
 from pipelines.sim.fleet import FleetConfig, plan_fleet
 from pipelines.sim.runner import nominal_model
@@ -53,10 +52,6 @@ class TwinSource:
     tool_kg: float
     duration_s: float
     sha256: str
-
-
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def _resampled(source: Path, config: FleetConfig, tool_kg: float) -> Path:
@@ -89,7 +84,7 @@ def twin_sources(config: FleetConfig, root: str | Path, workers: int = 1,
     for job, path in zip(jobs, paths, strict=True):
         low = _resampled(path, config, job.session.tool_kg)
         out.append(TwinSource(low, job.serial, job.split, job.session.scenario, job.session.tool_kg,
-                              read_recording(low).duration_s, _sha256(low)))
+                              read_recording(low).duration_s, file_sha256(low)))
     return out
 
 

@@ -21,6 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from pipelines.acceptance.gates import GateFile, GateVerdict, check_gates, load_gates
 from pipelines.atomic import write_json_atomic
 from pipelines.data.recording import Recording, content_hash, read_recording
+from pipelines.dynamics.robot import file_sha256
 from pipelines.evaluate import DetectionReport, clopper_pearson_upper, evaluate_many
 from pipelines.evaluate.scoring import evaluate_detectors, score_recordings
 from pipelines.export import OnnxArtifactError, export_detector, load_onnx_detector, score_recording_onnx
@@ -392,15 +393,6 @@ def _write_outputs(ctx: _Context, result: FinetuneResult) -> None:
         "tries": [t.model_dump() for t in result.tries], "reference": result.reference,
         "threshold": result.threshold, "collision_ratio": result.collision_ratio,
         "target_files": [{"path": str(p), "sha256": file_sha256(p)} for p in ctx.spec.target]})
-
-
-def file_sha256(path: Path) -> str:
-    """Return the hex sha256 of a file's bytes (the upload's hash, as the unit sent it)."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def manifest_extra(result: FinetuneResult, spec: FinetuneJobSpec, parent: tuple[str, int] | None = None) -> dict:
