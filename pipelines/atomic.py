@@ -10,9 +10,10 @@ from pathlib import Path
 from typing import IO, Any
 
 
-def atomic_write(path: str | Path, write: Callable[[IO[bytes]], object]) -> Path:
+def atomic_write(path: str | Path, write: Callable[[IO[bytes]], object], *, mode: int = 0o644) -> Path:
     """Call `write(binary file)` on a temp file beside `path`, fsync it and rename it over `path`.
 
+    The file gets `mode` (0o644 for ordinary data files; 0o600 for secrets) before it becomes visible.
     Whatever `write` returns (e.g. a byte count) is ignored.
     """
     path = Path(path)
@@ -23,7 +24,7 @@ def atomic_write(path: str | Path, write: Callable[[IO[bytes]], object]) -> Path
             write(fh)
             fh.flush()
             os.fsync(fh.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600; these are ordinary data files
+        os.chmod(tmp, mode)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

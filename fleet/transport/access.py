@@ -21,11 +21,9 @@ router folder belong on the router's host, readable by the account that runs the
 from __future__ import annotations
 
 import json
-import os
 import re
 import secrets
 import stat
-import tempfile
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -34,6 +32,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from fleet.transport import keys
+from pipelines.atomic import atomic_write
 
 CREDENTIALS_VERSION: Literal[1] = 1
 PRINCIPALS_DIR, CLIENTS_DIR, ROUTER_DIR = "principals", "clients", "router"
@@ -90,17 +89,8 @@ def _private_dir(path: Path) -> Path:
 def write_private(path: Path, text: str) -> Path:
     """Write `text` to `path` atomically (tmp + fsync + rename) with mode 0600, in an owner-only folder."""
     _private_dir(path.parent)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)  # mode 0600
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    data = text.encode("utf-8")
+    return atomic_write(path, lambda fh: fh.write(data), mode=0o600)
 
 
 def read_private(path: Path) -> str:
