@@ -21,7 +21,13 @@ from fleet.errors import fail, user_errors
 router_app = typer.Typer(help="The plant's Zenoh router: user/password sign-in and per-unit access rules.",
                          no_args_is_help=True)
 
-CREDENTIALS_HELP = "credential store (default: FLEET_HOME/credentials)"
+# The options the router's and the station's credential verbs share (typer reads each as metadata).
+CREDENTIALS_OPTION = typer.Option(None, "--credentials", help="credential store (default: FLEET_HOME/credentials)")
+HOME_OPTION = typer.Option(None, "--home", help="fleet state folder (default: FLEET_HOME)")
+LISTEN_OPTION = typer.Option(["tcp/0.0.0.0:7447"], "--listen", help="endpoint(s) the router listens on")
+TLS_CA_OPTION = typer.Option(None, "--tls-ca", help="plant CA certificate (PEM)")
+TLS_CERT_OPTION = typer.Option(None, "--tls-cert", help="the router's certificate (PEM)")
+TLS_KEY_OPTION = typer.Option(None, "--tls-key", help="the router's private key (PEM)")
 
 
 def open_store(credentials: Path | None, home: Path | None):  # type: ignore[no-untyped-def]
@@ -59,8 +65,8 @@ def provision_service_cmd(
     name: str = typer.Option("fleet-service", "--name", help="service name (user name service-NAME)"),
     router: list[str] | None = typer.Option(None, "--router", help="router endpoint(s) the service connects to"),
     tls_ca: Path | None = typer.Option(None, "--tls-ca", help="plant CA (PEM) for a tls/ router endpoint"),
-    credentials: Path | None = typer.Option(None, "--credentials", help=CREDENTIALS_HELP),
-    home: Path | None = typer.Option(None, "--home", help="fleet state folder (default: FLEET_HOME)"),
+    credentials: Path | None = CREDENTIALS_OPTION,
+    home: Path | None = HOME_OPTION,
 ) -> None:
     """Create the fleet service's credentials and its client config (set it as `zenoh_config` in service.toml)."""
     from fleet.transport.access import CredentialError
@@ -74,12 +80,12 @@ def provision_service_cmd(
 
 @router_app.command("render")
 def render_cmd(
-    listen: list[str] = typer.Option(["tcp/0.0.0.0:7447"], "--listen", help="endpoint(s) the router listens on"),
-    tls_ca: Path | None = typer.Option(None, "--tls-ca", help="plant CA certificate (PEM)"),
-    tls_cert: Path | None = typer.Option(None, "--tls-cert", help="the router's certificate (PEM)"),
-    tls_key: Path | None = typer.Option(None, "--tls-key", help="the router's private key (PEM)"),
-    credentials: Path | None = typer.Option(None, "--credentials", help=CREDENTIALS_HELP),
-    home: Path | None = typer.Option(None, "--home", help="fleet state folder (default: FLEET_HOME)"),
+    listen: list[str] = LISTEN_OPTION,
+    tls_ca: Path | None = TLS_CA_OPTION,
+    tls_cert: Path | None = TLS_CERT_OPTION,
+    tls_key: Path | None = TLS_KEY_OPTION,
+    credentials: Path | None = CREDENTIALS_OPTION,
+    home: Path | None = HOME_OPTION,
 ) -> None:
     """Write the router's config and user/password dictionary (0600) from the credential store."""
     from fleet.transport.access import CredentialError, write_router_config
@@ -92,12 +98,12 @@ def render_cmd(
 
 @router_app.command("run")
 def run_cmd(
-    listen: list[str] = typer.Option(["tcp/0.0.0.0:7447"], "--listen", help="endpoint(s) the router listens on"),
-    tls_ca: Path | None = typer.Option(None, "--tls-ca", help="plant CA certificate (PEM)"),
-    tls_cert: Path | None = typer.Option(None, "--tls-cert", help="the router's certificate (PEM)"),
-    tls_key: Path | None = typer.Option(None, "--tls-key", help="the router's private key (PEM)"),
-    credentials: Path | None = typer.Option(None, "--credentials", help=CREDENTIALS_HELP),
-    home: Path | None = typer.Option(None, "--home", help="fleet state folder (default: FLEET_HOME)"),
+    listen: list[str] = LISTEN_OPTION,
+    tls_ca: Path | None = TLS_CA_OPTION,
+    tls_cert: Path | None = TLS_CERT_OPTION,
+    tls_key: Path | None = TLS_KEY_OPTION,
+    credentials: Path | None = CREDENTIALS_OPTION,
+    home: Path | None = HOME_OPTION,
 ) -> None:
     """Run the router, enforcing the store's credentials and rules, until Ctrl-C or SIGTERM."""
     import threading
@@ -123,8 +129,8 @@ def run_cmd(
 
 @router_app.command("list")
 def list_cmd(
-    credentials: Path | None = typer.Option(None, "--credentials", help=CREDENTIALS_HELP),
-    home: Path | None = typer.Option(None, "--home", help="fleet state folder (default: FLEET_HOME)"),
+    credentials: Path | None = CREDENTIALS_OPTION,
+    home: Path | None = HOME_OPTION,
 ) -> None:
     """List every principal of the store: user name, role, serial, created and revoked times (no passwords)."""
     from fleet.transport.access import CredentialError

@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING
 import typer
 from rich.console import Console
 
+from fleet.commands.router import CREDENTIALS_OPTION, HOME_OPTION, open_store, router_endpoints
 from fleet.errors import fail, finite, non_empty, user_errors
 
 if TYPE_CHECKING:
@@ -88,12 +89,10 @@ def provision_cmd(
     router: list[str] | None = typer.Option(None, "--router", help="router endpoint(s) the unit connects to "
                                             "(default: FLEET_ZENOH_ENDPOINT or tcp/127.0.0.1:7447)"),
     tls_ca: Path | None = typer.Option(None, "--tls-ca", help="plant CA (PEM) for a tls/ router endpoint"),
-    credentials: Path | None = typer.Option(None, "--credentials", help="credential store "
-                                            "(default: FLEET_HOME/credentials)"),
-    home: Path | None = typer.Option(None, "--home", help="fleet state folder (default: FLEET_HOME)"),
+    credentials: Path | None = CREDENTIALS_OPTION,
+    home: Path | None = HOME_OPTION,
 ) -> None:
     """Issue the unit's router credentials and write its client config (0600); restart the router to apply."""
-    from fleet.commands.router import open_store, router_endpoints
     from fleet.transport.access import CredentialError
 
     store = open_store(credentials, home)
@@ -106,12 +105,10 @@ def provision_cmd(
 @station_app.command("revoke")
 def revoke_cmd(
     serial: str = typer.Option(..., "--serial", callback=non_empty, help="the unit's serial number"),
-    credentials: Path | None = typer.Option(None, "--credentials", help="credential store "
-                                            "(default: FLEET_HOME/credentials)"),
-    home: Path | None = typer.Option(None, "--home", help="fleet state folder (default: FLEET_HOME)"),
+    credentials: Path | None = CREDENTIALS_OPTION,
+    home: Path | None = HOME_OPTION,
 ) -> None:
     """Revoke the unit's router credentials; the router refuses them from its next restart on."""
-    from fleet.commands.router import open_store
     from fleet.transport.access import CredentialError
 
     store = open_store(credentials, home)
