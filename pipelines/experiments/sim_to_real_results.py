@@ -21,15 +21,13 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from pipelines.data.recording import Recording
 from pipelines.evaluate import DetectionReport, RecordingScores, evaluate_many
+from pipelines.experiments.real_metrics import CF_MS, GRACE_MS, ONSET_TOLERANCE_MS
 
 __all__ = ["BUDGET_PER_HOUR", "CF_MS", "ONSET_TOLERANCE_MS", "AtBudget", "RealMetrics", "ResidualRow", "Row",
            "SimToRealProvenance", "SimToRealResult", "evaluate_real"]
 
 SCHEMA_VERSION = 1
 THRESHOLD = 0.99
-ONSET_TOLERANCE_MS = 200.0
-GRACE_MS = 50.0
-CF_MS = 30.0
 BUDGET_PER_HOUR = 30.0
 
 
