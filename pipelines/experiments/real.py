@@ -111,10 +111,10 @@ def detector_score(detector: Detector, recording: Recording) -> np.ndarray:
 
     The MOB's own thresholds then sit at 0.5, and its ranking is kept above its 0.99 saturation.
     """
-    ratio_of = getattr(detector, "threshold_ratio", None)
+    ratio_of = getattr(detector, "settled_ratio", None)
     if ratio_of is None:
         return np.asarray(detector.score(recording), dtype=np.float32)
-    ratio = np.where(detector.warmup_mask(recording), 0.0, ratio_of(recording))  # type: ignore[attr-defined]
+    ratio = ratio_of(recording)
     return (ratio / (1.0 + ratio)).astype(np.float32)
 
 

@@ -162,13 +162,17 @@ class MOBFrictionDetector(Detector):
         While the observer settles after a segment start (`warmup_mask`) the score is 0: its
         residual there is the observer's transient, not an external torque.
         """
-        ratio = np.where(self._warmup(recording), 0.0, self.threshold_ratio(recording))
-        return probability_from_ratio(ratio, recording.segment_start)
+        return probability_from_ratio(self.settled_ratio(recording), recording.segment_start)
+
+    def settled_ratio(self, recording: Recording) -> np.ndarray:
+        """`threshold_ratio`, 0 while the observer settles after a segment start (`warmup_mask`)."""
+        return np.where(self.warmup_mask(recording), 0.0, self.threshold_ratio(recording))
 
     # --- fitting ------------------------------------------------------------------------------
 
-    def _warmup(self, recording: Recording) -> np.ndarray:
-        """Return True while the observer settles after each segment start (warm-up · 1/min k0 seconds)."""
+    def warmup_mask(self, recording: Recording) -> np.ndarray:
+        """Return True while the observer settles after each segment start (warm-up · 1/min k0 seconds);
+        no alarm is judged there."""
         seconds = self.cfg.warmup_time_constants / min(recording.header.observer_gain)
         samples = max(1, int(np.ceil(seconds * recording.header.rate_hz)))
         index = np.arange(len(recording))
@@ -177,7 +181,7 @@ class MOBFrictionDetector(Detector):
 
     def _free_samples(self, recording: Recording) -> np.ndarray:
         guard = int(round(self.cfg.free_guard_s * recording.header.rate_hz))
-        return ~_dilate(np.asarray(recording.collision, dtype=bool), guard) & ~self._warmup(recording)
+        return ~_dilate(np.asarray(recording.collision, dtype=bool), guard) & ~self.warmup_mask(recording)
 
     def fit_friction(self, recordings: Sequence[Recording]) -> dict[str, Any]:
         """Fit friction per joint on free motion, σ and max error per group, and the 'paper' thresholds.
@@ -208,10 +212,6 @@ class MOBFrictionDetector(Detector):
         state = self._fitted()
         state.k = float(k)
         state.thresholds_nm = np.maximum(state.k * state.sigma_nm, 1e-6)
-
-    def warmup_mask(self, recording: Recording) -> np.ndarray:
-        """Return True while the observer settles after each segment start (no alarm is judged there)."""
-        return self._warmup(recording)
 
     # --- persistence --------------------------------------------------------------------------
 

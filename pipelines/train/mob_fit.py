@@ -12,8 +12,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-import numpy as np
-
 from pipelines.data.recording import Recording
 from pipelines.evaluate import evaluate_many
 from pipelines.models.base import DetectorError
@@ -46,7 +44,7 @@ def choose_k(detector: MOBFrictionDetector, recordings: Sequence[Recording]) -> 
         raise DetectorError(f"ksigma needs training recordings of one rate, got {sorted(rates)} Hz")
     dt_s = 1.0 / rates.pop()
     cfg = detector.cfg
-    ratios = [(np.where(detector.warmup_mask(r), 0.0, detector.threshold_ratio(r)), r) for r in recordings]
+    ratios = [(detector.settled_ratio(r), r) for r in recordings]
     table = []
     for k in cfg.k_grid:
         parts = [(probability_from_ratio(m / k, r.segment_start), r.collision, r.header.tool_mass_kg,
