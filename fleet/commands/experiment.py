@@ -10,6 +10,7 @@ import typer
 from rich.console import Console
 
 from fleet.commands.experiment_real import real_cmd
+from fleet.commands.experiment_yield import yield_cmd
 from fleet.errors import user_errors
 from pipelines.data.recording import RecordingError
 from pipelines.experiments.datasets import ExperimentDataError
@@ -23,6 +24,7 @@ experiment_app = typer.Typer(
     no_args_is_help=True,
 )
 experiment_app.command("real")(real_cmd)
+experiment_app.command("yield")(yield_cmd)
 
 _DEFAULTS = {"robot": "ur5", "serial": "EXP-U1", "fleet_seed": 1}
 

@@ -313,7 +313,7 @@ def _training_hashes(ctx: _Context) -> list[str]:
     return sorted({content_hash(r) for r in ctx.target.train + ctx.source.train})
 
 
-def _baseline_sha256(baseline: Path) -> str:
+def baseline_sha256(baseline: Path) -> str:
     """The baseline's identity in the artifact: a hash of its detector files, not the folder's path, so the
     same job gives the same bytes wherever the baseline lives."""
     digest = hashlib.sha256()
@@ -328,7 +328,7 @@ def _export(ctx: _Context, model: NeuralDetector, threshold: float, holdout: Det
     export_detector(model, path, ctx.target.train[:1] + ctx.source.train[:1], model_version=ctx.spec.model_version,
                     threshold=threshold, cf_ms=ctx.gates.cf_ms, training_data_sha256=_training_hashes(ctx),
                     extra={"baseline": Path(ctx.spec.baseline).name, "serial": ctx.target.train[0].header.serial,
-                           "baseline_sha256": _baseline_sha256(Path(ctx.spec.baseline))})
+                           "baseline_sha256": baseline_sha256(Path(ctx.spec.baseline))})
     artifact = load_onnx_detector(path)
     parts = [(score_recording_onnx(artifact, r), r.collision, r.header.tool_mass_kg, r.segment_start)
              for r in ctx.target.holdout]

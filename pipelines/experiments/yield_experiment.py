@@ -1,0 +1,134 @@
+"""`fleet experiment yield`: new twin units through the shipped fine-tune job; the first-pass yield.
+
+Steps, each cached under the work folder: the source collision pool (the `pool` split of the source
+fleet that trained the baseline), the new units (`pipelines.experiments.yield_units`), then every
+recipe's job on every unit (`pipelines.experiments.yield_run`). The results of each robot model go
+into one JSON beside the page (other robots' results in it are kept), and the page is rendered from
+the whole JSON.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+
+from pydantic import BaseModel, ConfigDict
+
+from pipelines.acceptance.gates import load_gates
+from pipelines.atomic import write_json_atomic, write_text_atomic
+from pipelines.experiments.runner import git_commit
+from pipelines.experiments.yield_run import RECIPES, Log, UnitResult, run_recipe
+from pipelines.experiments.yield_units import (
+    REVISIT_MINUTES,
+    UNIT_TOOLS_KG,
+    UPLOAD_MINUTES,
+    YieldUnit,
+    simulate_units,
+)
+from pipelines.jobs.finetune_job import baseline_sha256
+from pipelines.sim.fleet import MANIFEST_NAME, load_fleet_config, read_manifest, run_fleet
+
+GROUPS = ("tuning", "held-out")
+
+
+class YieldError(ValueError):
+    """A yield experiment that cannot run: unknown recipe, a source fleet without a pool, …"""
+
+
+class YieldSettings(BaseModel):
+    """One robot model's yield run: baseline, source fleet, unit counts, recipes, folders."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    robot: str
+    baseline: Path
+    source_fleet: Path
+    tuning: int = 20
+    held_out: int = 20
+    recipes: tuple[str, ...] = ("shipped",)
+    groups: tuple[str, ...] = GROUPS
+    work: Path
+    out: Path
+    gates: Path | None = None
+    workers: int = 2
+    upload_minutes: float = UPLOAD_MINUTES
+    revisit_minutes: float = REVISIT_MINUTES
+    command: str
+
+
+def source_pool(source_fleet: Path, work: Path, workers: int, log: Log) -> tuple[list[Path], dict]:
+    """Simulate (once) the source units' `pool` split of the source fleet; return its files and manifest."""
+    config = load_fleet_config(source_fleet)
+    sessions = [s for s in config.sessions if s.split == "pool"]
+    if not sessions:
+        raise YieldError(f"{source_fleet}: no 'pool' sessions: the jobs need source collisions the baseline "
+                         "never trained on")
+    pool = config.model_copy(update={"sessions": sessions,
+                                     "units": [u for u in config.units if u.role in sessions[0].roles]})
+    folder = work / "pool"
+    current = (folder / MANIFEST_NAME).is_file() and read_manifest(folder)["fleet"] == pool.model_dump(mode="json")
+    if not current:
+        log(f"simulating the source collision pool of {source_fleet}")
+        run_fleet(pool, folder, workers=workers)
+    manifest = read_manifest(folder)
+    return [folder / r["path"] for r in manifest["recordings"]], manifest
+
+
+def _digest(rows: list[dict]) -> str:
+    return hashlib.sha256(json.dumps(rows, sort_keys=True).encode()).hexdigest()
+
+
+def _unit_rows(units: list[YieldUnit]) -> list[dict]:
+    return [{"serial": u.serial, "tool_kg": u.tool_kg, "group": GROUPS[u.held_out],
+             "recordings_sha256": u.manifest_sha256} for u in units]
+
+
+def run_yield(settings: YieldSettings, log: Log) -> tuple[Path, Path]:
+    """Run one robot model's yield experiment; write its JSON entry and re-render the page."""
+    if unknown := [r for r in settings.recipes if r not in RECIPES]:
+        raise YieldError(f"unknown recipe(s) {unknown}; known: {', '.join(RECIPES)}")
+    if unknown := [g for g in settings.groups if g not in GROUPS]:
+        raise YieldError(f"unknown group(s) {unknown}; known: {', '.join(GROUPS)}")
+    started, commit = time.perf_counter(), git_commit()
+    source, pool_manifest = source_pool(settings.source_fleet, settings.work, settings.workers, log)
+    fleet_seed = pool_manifest["fleet"]["fleet_seed"]
+    units = simulate_units(settings.robot, fleet_seed, settings.tuning, settings.held_out, settings.work,
+                           settings.workers, log=log, minutes=(settings.upload_minutes, settings.revisit_minutes))
+    chosen = [u for u in units if GROUPS[u.held_out] in settings.groups]
+    results: dict[str, list[UnitResult]] = {}
+    for name in settings.recipes:
+        results[name] = run_recipe(chosen, RECIPES[name], settings.baseline, source, settings.work, settings.gates,
+                                   settings.workers, log, commit)
+    gates = load_gates(settings.gates)
+    entry = {"settings": settings.model_dump(mode="json"), "commit": commit,
+             "generated_utc": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
+             "wall_s": time.perf_counter() - started, "fleet_seed": fleet_seed,
+             "twin_config_sha256": pool_manifest["twin_config_sha256"],
+             "baseline_sha256": baseline_sha256(settings.baseline),
+             "pool_sha256": _digest(pool_manifest["recordings"]), "pool_files": len(source),
+             "pool_minutes": sum(r["duration_s"] for r in pool_manifest["recordings"]) / 60.0,
+             "upload_minutes": settings.upload_minutes, "revisit_minutes": settings.revisit_minutes,
+             "tools_kg": list(UNIT_TOOLS_KG),
+             "gates": gates.model_dump(mode="json"), "units": _unit_rows(units),
+             "recipes": {n: RECIPES[n].model_dump(mode="json") for n in settings.recipes},
+             "results": {n: [r.model_dump(mode="json") for r in rs] for n, rs in results.items()}}
+    return write_page(settings.out, settings.robot, entry)
+
+
+def write_page(out: Path, robot: str, entry: dict | None) -> tuple[Path, Path]:
+    """Merge `entry` (None: none) into the page's JSON under `robot`; render the page from the JSON."""
+    from pipelines.experiments.yield_render import render_yield
+
+    data_path = out.with_suffix(".json")
+    if entry is None and not data_path.is_file():
+        raise YieldError(f"no results at {data_path}: run the experiment once without --render-only")
+    data = json.loads(data_path.read_text(encoding="utf-8")) if data_path.is_file() else {"robots": {}}
+    if entry is not None:
+        data["robots"][robot] = entry
+    write_json_atomic(data_path, data, indent=1)
+    notes = out.with_name(out.stem + "_notes.md")
+    findings = notes.read_text(encoding="utf-8") if notes.is_file() else ""
+    write_text_atomic(out, render_yield(data, findings))
+    return out, data_path
