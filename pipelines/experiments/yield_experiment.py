@@ -95,11 +95,11 @@ def run_yield(settings: YieldSettings, log: Log) -> tuple[Path, Path]:
     source, pool_manifest = source_pool(settings.source_fleet, settings.work, settings.workers, log)
     fleet_seed = pool_manifest["fleet"]["fleet_seed"]
     units = simulate_units(settings.robot, fleet_seed, settings.tuning, settings.held_out, settings.work,
-                           settings.workers, log=log, minutes=(settings.upload_minutes, settings.revisit_minutes))
-    chosen = [u for u in units if GROUPS[u.held_out] in settings.groups]
+                           settings.workers, log=log, minutes=(settings.upload_minutes, settings.revisit_minutes),
+                           held_out_flags=tuple(GROUPS.index(g) == 1 for g in settings.groups))
     results: dict[str, list[UnitResult]] = {}
     for name in settings.recipes:
-        results[name] = run_recipe(chosen, RECIPES[name], settings.baseline, source, settings.work, settings.gates,
+        results[name] = run_recipe(units, RECIPES[name], settings.baseline, source, settings.work, settings.gates,
                                    settings.workers, log, commit)
     gates = load_gates(settings.gates)
     entry = {"settings": settings.model_dump(mode="json"), "commit": commit,

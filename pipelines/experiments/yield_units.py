@@ -84,12 +84,16 @@ def _is_current(folder: Path, config: FleetConfig) -> bool:
 
 def simulate_units(robot: str, fleet_seed: int, tuning: int, held_out: int, work: Path, workers: int = 2,
                    twin: dict | None = None, log: Callable[[str], None] = print,
-                   minutes: tuple[float, float] = (UPLOAD_MINUTES, REVISIT_MINUTES)) -> list[YieldUnit]:
-    """Simulate every unit whose folder has no current manifest; return all units in order.
+                   minutes: tuple[float, float] = (UPLOAD_MINUTES, REVISIT_MINUTES),
+                   held_out_flags: tuple[bool, ...] = (False, True)) -> list[YieldUnit]:
+    """Simulate every unit whose folder has no current manifest; return the units in order.
 
-    `minutes`: the upload's and the revisit session's lengths."""
+    `minutes`: the upload's and the revisit session's lengths; `held_out_flags`: which groups to simulate
+    and return (False: the tuning units, True: the held-out ones)."""
     units = []
     for serial, tool, hidden in unit_serials(robot, tuning, held_out):
+        if hidden not in held_out_flags:
+            continue
         folder = work / "units" / serial
         config = unit_fleet_config(robot, fleet_seed, serial, tool, twin, *minutes)
         if not _is_current(folder, config):
