@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import typer
@@ -15,13 +16,14 @@ DEFAULT_SOURCE_FLEETS = {"ur5": Path("pipelines/sim/fleets/transfer.toml")}
 
 
 def yield_command_line(robot: str, baseline: Path, source_fleet: Path, tuning: int, held_out: int,
-                       recipes: list[str], groups: list[str], out: Path) -> str:
+                       recipes: list[str], groups: list[str], out: Path, baseline_seeds: Sequence[int] = ()) -> str:
     """Return the canonical command line of one run (recorded in the page)."""
     words = ["fleet experiment yield", f"--robot {robot}"]
     words += [f"--baseline {baseline}"] if baseline != DEFAULT_BASELINES.get(robot) else []
     words += [f"--source-fleet {source_fleet}"] if source_fleet != DEFAULT_SOURCE_FLEETS.get(robot) else []
     words += [f"--tuning {tuning}", f"--held-out {held_out}", *(f"--recipe {r}" for r in recipes)]
     words += [f"--group {g}" for g in groups] if set(groups) != {"tuning", "held-out"} else []
+    words += [f"--baseline-seed {s}" for s in baseline_seeds]
     return " ".join(words + [f"--out {out}"])
 
 
@@ -35,6 +37,8 @@ def yield_cmd(
     held_out: int = typer.Option(20, "--held-out", min=0, help="units only reported, never tuned on"),
     recipe: list[str] = typer.Option(["shipped"], "--recipe", help="recipes to run (repeat)"),
     group: list[str] = typer.Option(["tuning", "held-out"], "--group", help="unit groups to run (repeat)"),
+    baseline_seed: list[int] = typer.Option([], "--baseline-seed", help="also train a baseline with this seed on "
+                                            "the source fleet's 'train' split and run the recipes on it (repeat)"),
     gates: Path | None = typer.Option(None, "--gates", help="gate file (default: the packaged gates)"),
     work: Path = typer.Option(Path("runs/yield"), "--work", help="cache of units, pool and jobs (per robot)"),
     out: Path = typer.Option(Path("docs/experiments/yield.md"), "--out", help="the page; its JSON goes beside it"),
@@ -64,8 +68,9 @@ def yield_cmd(
                                  "--source-fleet")
             settings = YieldSettings(robot=robot, baseline=baseline, source_fleet=source_fleet, tuning=tuning,
                                      held_out=held_out, recipes=tuple(recipe), groups=tuple(group),
+                                     baseline_seeds=tuple(baseline_seed),
                                      work=work / robot, out=out, gates=gates, workers=workers,
                                      command=yield_command_line(robot, baseline, source_fleet, tuning, held_out,
-                                                                recipe, group, out))
+                                                                recipe, group, out, baseline_seed))
             md, js = run_yield(settings, log)
     console.print(f"wrote [bold]{md}[/] and [bold]{js}[/]")

@@ -11,9 +11,11 @@ from __future__ import annotations
 
 import hashlib
 import json
+import shutil
 import time
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
 from pydantic import BaseModel, ConfigDict
 
@@ -48,6 +50,7 @@ class YieldSettings(BaseModel):
     tuning: int = 20
     held_out: int = 20
     recipes: tuple[str, ...] = ("shipped",)
+    baseline_seeds: tuple[int, ...] = ()
     groups: tuple[str, ...] = GROUPS
     work: Path
     out: Path
@@ -76,6 +79,40 @@ def source_pool(source_fleet: Path, work: Path, workers: int, log: Log) -> tuple
     return [folder / r["path"] for r in manifest["recordings"]], manifest
 
 
+#: How the extra baselines are trained: the committed baseline's recipe (deploy/baselines/*/README.md).
+BASELINE_TRAINING: dict[str, Any] = {"max_epochs": 40, "batch_size": 512, "val_fraction": 0.15, "num_threads": 2}
+
+
+def seeded_baselines(source_fleet: Path, seeds: tuple[int, ...], work: Path, workers: int, log: Log) -> dict[int, Path]:
+    """Train (once) one baseline MNN per seed on the source fleet's `train` split; return their folders."""
+    from pipelines.train import train_detector
+    from pipelines.train.fit import TRAIN_CONFIG_FILE
+
+    if not seeds:
+        return {}
+    config = load_fleet_config(source_fleet)
+    sessions = [s for s in config.sessions if s.split == "train"]
+    roles = {r for s in sessions for r in s.roles}
+    train = config.model_copy(update={"sessions": sessions, "units": [u for u in config.units if u.role in roles]})
+    data = work / "source_train"
+    if not ((data / MANIFEST_NAME).is_file() and read_manifest(data)["fleet"] == train.model_dump(mode="json")):
+        log(f"simulating the source units' training data of {source_fleet}")
+        run_fleet(train, data, workers=workers)
+    files = [data / r["path"] for r in read_manifest(data)["recordings"]]
+    out = {}
+    for seed in seeds:
+        folder = work / "baselines" / f"seed{seed}"
+        if not (folder / TRAIN_CONFIG_FILE).is_file():
+            log(f"training baseline seed {seed} on {len(files)} recordings")
+            partial = folder.with_name(folder.name + ".partial")
+            shutil.rmtree(partial, ignore_errors=True)
+            train_detector("mnn", "ver4", files, out_dir=partial, seed=seed, **BASELINE_TRAINING)
+            shutil.rmtree(partial / "checkpoints", ignore_errors=True)
+            partial.rename(folder)
+        out[seed] = folder
+    return out
+
+
 def _digest(rows: list[dict]) -> str:
     return hashlib.sha256(json.dumps(rows, sort_keys=True).encode()).hexdigest()
 
@@ -97,10 +134,18 @@ def run_yield(settings: YieldSettings, log: Log) -> tuple[Path, Path]:
     units = simulate_units(settings.robot, fleet_seed, settings.tuning, settings.held_out, settings.work,
                            settings.workers, log=log, minutes=(settings.upload_minutes, settings.revisit_minutes),
                            held_out_flags=tuple(GROUPS.index(g) == 1 for g in settings.groups))
+    baselines = seeded_baselines(settings.source_fleet, settings.baseline_seeds, settings.work, settings.workers, log)
     results: dict[str, list[UnitResult]] = {}
+    recipes = {}
     for name in settings.recipes:
-        results[name] = run_recipe(units, RECIPES[name], settings.baseline, source, settings.work, settings.gates,
-                                   settings.workers, log, commit)
+        runs = [(RECIPES[name], settings.baseline)] + [
+            (RECIPES[name].model_copy(update={"name": f"{name}-baseline-s{seed}",
+                                              "summary": f"{RECIPES[name].summary}; baseline seed {seed}"}), folder)
+            for seed, folder in baselines.items()]
+        for recipe, baseline in runs:
+            recipes[recipe.name] = recipe
+            results[recipe.name] = run_recipe(units, recipe, baseline, source, settings.work, settings.gates,
+                                              settings.workers, log, commit)
     gates = load_gates(settings.gates)
     entry = {"settings": settings.model_dump(mode="json"), "commit": commit,
              "generated_utc": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
@@ -112,7 +157,8 @@ def run_yield(settings: YieldSettings, log: Log) -> tuple[Path, Path]:
              "upload_minutes": settings.upload_minutes, "revisit_minutes": settings.revisit_minutes,
              "tools_kg": list(UNIT_TOOLS_KG),
              "gates": gates.model_dump(mode="json"), "units": _unit_rows(units),
-             "recipes": {n: RECIPES[n].model_dump(mode="json") for n in settings.recipes},
+             "recipes": {n: r.model_dump(mode="json") for n, r in recipes.items()},
+             "baselines": {f"seed{s}": {"path": str(p), "sha256": baseline_sha256(p)} for s, p in baselines.items()},
              "results": {n: [r.model_dump(mode="json") for r in rs] for n, rs in results.items()}}
     return write_page(settings.out, settings.robot, entry)
 

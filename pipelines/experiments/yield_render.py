@@ -75,6 +75,35 @@ def _unit_table(rows: list[UnitResult], limit: float) -> list[str]:
     return lines
 
 
+def _pooled(rows: list[UnitResult], label: str) -> tuple[int, int, float | None]:
+    """Events, misses and the mean delay (weighted by detections) of one label class over units."""
+    classes = [c for r in rows for c in r.delay_classes if c.label == label]
+    events, missed = sum(c.events for c in classes), sum(c.missed for c in classes)
+    weighted = [(c.events - c.missed, c.dd_mean_ms) for c in classes if c.dd_mean_ms is not None]
+    detected = sum(n for n, _ in weighted)
+    return events, missed, (sum(n * d for n, d in weighted) / detected if detected else None)
+
+
+def _delay_table(results: dict[str, list[UnitResult]]) -> list[str]:
+    """Per recipe and group, the gates' source holdout by label length, accepted and rejected units apart."""
+    labels = [c.label for r in next(iter(results.values()), []) for c in r.delay_classes][:4]
+    if not labels:
+        return []
+    lines = ["| recipe | units | collisions | events | missed | mean DD ms |", "|---|---|---|---|---|---|"]
+    for name, rows in results.items():
+        for group in ("tuning", "held-out"):
+            for verdict in (True, False):
+                chosen = [r for r in rows if r.held_out == (group == "held-out") and r.accepted == verdict
+                          and r.delay_classes]
+                for label in labels if chosen else []:
+                    events, missed, dd = _pooled(chosen, label)
+                    lines.append(f"| {name} | {group}, {'accepted' if verdict else 'rejected'} ({len(chosen)}) "
+                                 f"| {label} | {events} | {missed} | {_num(dd)} |")
+    return ["### Which collisions cost the delay", "",
+            "Every unit model on the gates' source holdout, events classed by how long their label lasts; "
+            "pooled over the units of each row (mean DD weighted by detections).", "", *lines, ""]
+
+
 def _robot_section(robot: str, entry: dict[str, Any]) -> list[str]:
     s, gates = entry["settings"], entry["gates"]
     limit = gates["false_positives"]["fpn_per_hour_upper95_max_cf"]
@@ -96,7 +125,7 @@ def _robot_section(robot: str, entry: dict[str, Any]) -> list[str]:
              f"{gates['detection']['dd_mean_ms_max']:g} ms, p95 DD ≤ {gates['detection']['dd_p95_ms_max']:g} ms, "
              f"FPn/h bound with CF ≤ {limit:g}",
              "- recipes: " + "; ".join(f"**{n}**: {r['summary']}" for n, r in entry["recipes"].items()), "",
-             "### Yield", "", *_summary_table(_summaries(entry, limit)), ""]
+             "### Yield", "", *_summary_table(_summaries(entry, limit)), "", *_delay_table(_results(entry))]
     for name, rows in _results(entry).items():
         for group in ("tuning", "held-out"):
             chosen = [r for r in rows if r.held_out == (group == "held-out")]

@@ -24,9 +24,11 @@ from pipelines.atomic import write_json_atomic
 from pipelines.data.recording import read_recording
 from pipelines.evaluate import DetectionReport
 from pipelines.evaluate.scoring import evaluate_detectors
+from pipelines.experiments.yield_delays import delay_table, event_delays
 from pipelines.experiments.yield_units import YieldUnit
 from pipelines.jobs.finetune_job import FinetuneJobError, FinetuneJobSpec, run_finetune_job
 from pipelines.models.base import load_detector
+from pipelines.train.mixture import split_source
 
 UNIT_FILE = "unit.json"
 Log = Callable[[str], None]
@@ -44,6 +46,9 @@ class Recipe(BaseModel):
 RECIPES: dict[str, Recipe] = {r.name: r for r in (
     Recipe(name="shipped", summary="the service's job as shipped: r_col 'auto' (line search from 2.5 %), "
                                    "20 epochs, threshold 0.99"),
+    Recipe(name="top-down-40", summary="line search from the top of the paper's sweep (10 %, halving on false "
+                                       "alarms), 40 epochs at lr 1.6e-3: twice the steps of the shipped schedule",
+           job={"line_search": {"start": 0.1}, "max_epochs": 40, "lr": 0.0016}),
 )}
 
 
@@ -54,6 +59,15 @@ class FreeMotionCheck(BaseModel):
     hours: float
     fpn_per_hour: float | None
     fpn_per_hour_upper95: float | None
+
+
+class DelayClass(BaseModel):
+    """The gates' held-out source collisions of one label-length class: events, missed, mean delay (ms)."""
+
+    label: str
+    events: int
+    missed: int
+    dd_mean_ms: float | None
 
 
 class UnitResult(BaseModel):
@@ -77,6 +91,7 @@ class UnitResult(BaseModel):
     dd_mean_ms: float | None = None
     dd_p95_ms: float | None = None
     dd_mean_ms_by_tool: dict[str, float | None] = {}
+    delay_classes: list[DelayClass] = []
     holdout: FreeMotionCheck | None = None
     revisit: FreeMotionCheck | None = None
     revisit_baseline: FreeMotionCheck | None = None
@@ -125,14 +140,25 @@ def run_unit(unit: YieldUnit, recipe: Recipe, spec: FinetuneJobSpec) -> UnitResu
     failed = {c.name: {"measured": _num(c.measured), "bound": _num(c.bound), "limit": _num(c.limit)}
               for c in result.verdict.checks if not c.passed}
     revisit = _revisit(spec.out / "detector", unit, result.threshold, gates.cf_ms, gates.grace_ms)
+    classes = delay_classes(spec, result.threshold)
     base = _revisit(spec.baseline, unit, result.threshold, gates.cf_ms, gates.grace_ms)
     return UnitResult(**common, accepted=result.accepted, failed_checks=failed,
                       collision_ratio=result.collision_ratio, threshold=result.threshold, tries=len(result.tries),
                       events=source.events, missed=source.missed, df_rate_upper95=source.df_rate_upper95,
                       dd_mean_ms=dd.mean, dd_p95_ms=dd.p95,
                       dd_mean_ms_by_tool={f"{k:g}": v.detection_delay_ms.mean for k, v in source.per_tool.items()},
+                      delay_classes=classes,
                       holdout=_free_check(result.holdout_target), revisit=revisit, revisit_baseline=base,
                       wall_s=wall)
+
+
+def delay_classes(spec: FinetuneJobSpec, threshold: float) -> list[DelayClass]:
+    """Return the job model's misses and mean delay per label-length class on the gates' source holdout."""
+    gates = load_gates(spec.gates)
+    holdout = split_source([read_recording(p) for p in spec.source_collisions], spec.source_holdout_fraction).holdout
+    events = event_delays(spec.out / "detector", holdout, threshold, gates.cf_ms, gates.grace_ms)
+    return [DelayClass(label=r.label, events=r.events, missed=r.missed, dd_mean_ms=r.dd_mean_ms)
+            for r in delay_table(events)]
 
 
 def _num(value: Any) -> float | None:
@@ -151,7 +177,12 @@ def cached(spec: FinetuneJobSpec, unit: YieldUnit) -> UnitResult | None:
     if not path.is_file():
         return None
     result = UnitResult.model_validate_json(path.read_text(encoding="utf-8"))
-    return result if result.spec_sha256 == spec_digest(spec, unit) else None
+    if result.spec_sha256 != spec_digest(spec, unit):
+        return None
+    if not result.delay_classes and result.error is None and result.threshold is not None:
+        result = result.model_copy(update={"delay_classes": delay_classes(spec, result.threshold)})
+        write_json_atomic(path, result.model_dump(mode="json"))  # a result saved before delays were kept
+    return result
 
 
 def run_recipe(units: Sequence[YieldUnit], recipe: Recipe, baseline: Path, source: Sequence[Path], work: Path,
