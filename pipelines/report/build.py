@@ -36,7 +36,7 @@ from pipelines.report.verdict import UnitVerdict
 #: Each gate in words, with the unit of its figures.
 GATE_TITLES: dict[str, tuple[str, str]] = {
     "evidence.collisions": ("number of held-out collisions", ""),
-    "evidence.free_motion_minutes": ("held-out free motion", " min"),
+    "evidence.free_motion_minutes": ("held-out free motion (the upload's last minutes: the session tuned on)", " min"),
     "evidence.source_holdout_unseen": ("number of held-out collision recordings the baseline was trained on", ""),
     "detection.df_rate": ("missed-collision rate", ""),
     "detection.dd_mean_ms": ("mean detection delay", " ms"),

@@ -143,6 +143,12 @@ scenario = "collision_session"
 roles = ["source"]
 tools_kg = [0.0]
 minutes = 2.5
+[[sessions]]
+split = "train"
+scenario = "collision_session"
+roles = ["source"]
+tools_kg = [0.0]
+minutes = 1.5
 """
 
 
@@ -167,6 +173,10 @@ def test_tiny_yield_run_judges_every_unit_and_resumes_from_its_cache(tmp_path, t
         assert r.revisit is not None and r.revisit.hours == pytest.approx(1 / 60, rel=0.01)
         assert r.revisit_baseline is not None and r.events and r.events > 0
         assert (tmp_path / "work" / "jobs" / "tiny" / r.serial / "model.onnx").is_file()
+        every = r.delay_classes[-1]  # the per-event delays add up to the gates' own DD and DF
+        assert every.label == "all" and (every.events, every.missed) == (r.events, r.missed)
+        assert every.dd_mean_ms == pytest.approx(r.dd_mean_ms)
+        assert sum(c.events for c in r.delay_classes[:-1]) == r.events
     page = out.read_text()
     assert "`UR5-YLD-0001`" in page and "| tiny | held-out | 1/1 = 100 %" in page
     stamp = (tmp_path / "work" / "jobs" / "tiny" / "UR5-YLD-0001" / "unit.json").stat().st_mtime_ns
@@ -180,3 +190,24 @@ def test_tiny_yield_run_judges_every_unit_and_resumes_from_its_cache(tmp_path, t
     assert any("2 job(s) to run" in m for m in messages)
     assert not any(r["accepted"] for r in again)  # 2 minutes of upload are no evidence for the default gates
     assert all("evidence.free_motion_minutes" in r["failed_checks"] for r in again)
+
+
+def test_extra_baseline_seeds_train_once_on_the_source_fleets_training_split(tmp_path, monkeypatch):
+    from pipelines.experiments import yield_experiment
+    from pipelines.models.base import load_detector
+
+    monkeypatch.setitem(yield_experiment.BASELINE_TRAINING, "max_epochs", 1)
+    (tmp_path / "source.toml").write_text(SOURCE_FLEET)
+    messages: list[str] = []
+    folders = yield_experiment.seeded_baselines(tmp_path / "source.toml", (1, 2), tmp_path / "w", 1, messages.append)
+    assert sorted(folders) == [1, 2] and not list((tmp_path / "w" / "baselines").glob("*.partial"))
+    trained = json.loads((folders[1] / "train_config.json").read_text())
+    pool = json.loads((tmp_path / "w" / "source_train" / "manifest.json").read_text())["recordings"]
+    assert {r["split"] for r in pool} == {"train"} and len(trained["data"]) == len(pool)
+    assert trained["config"]["seed"] == 1
+    assert load_detector(folders[1]).type_name == "mnn"
+    assert (folders[1] / "model.pt").read_bytes() != (folders[2] / "model.pt").read_bytes()
+    messages.clear()
+    assert yield_experiment.seeded_baselines(tmp_path / "source.toml", (1,), tmp_path / "w", 1,
+                                             messages.append) == {1: folders[1]}
+    assert messages == []  # nothing simulated or trained again
