@@ -163,6 +163,25 @@ def run_yield(settings: YieldSettings, log: Log) -> tuple[Path, Path]:
     return write_page(settings.out, settings.robot, entry)
 
 
+def merge_entry(old: dict | None, new: dict) -> dict:
+    """Return `new` with what an earlier run of the same robot holds and this one did not run.
+
+    Runs (recipe × baseline) and units this run did not touch keep their earlier results; each run
+    keeps the command lines that made its results (`runs_by`)."""
+    if old is None or old.get("baseline_sha256") != new["baseline_sha256"] or old.get("pool_sha256") != new[
+            "pool_sha256"]:
+        return {**new, "runs_by": {name: [new["settings"]["command"]] for name in new["results"]}}
+    results = {name: list(rows) for name, rows in old["results"].items()}
+    for name, rows in new["results"].items():
+        by_serial = {r["serial"]: r for r in results.get(name, [])} | {r["serial"]: r for r in rows}
+        results[name] = sorted(by_serial.values(), key=lambda r: r["serial"])
+    runs_by = old.get("runs_by", {name: [old["settings"]["command"]] for name in old["results"]})
+    for name in new["results"]:
+        runs_by[name] = list(dict.fromkeys([*runs_by.get(name, []), new["settings"]["command"]]))
+    return {**new, "results": results, "recipes": {**old["recipes"], **new["recipes"]},
+            "baselines": {**old.get("baselines", {}), **new.get("baselines", {})}, "runs_by": runs_by}
+
+
 def write_page(out: Path, robot: str, entry: dict | None) -> tuple[Path, Path]:
     """Merge `entry` (None: none) into the page's JSON under `robot`; render the page from the JSON."""
     from pipelines.experiments.yield_render import render_yield
@@ -172,7 +191,7 @@ def write_page(out: Path, robot: str, entry: dict | None) -> tuple[Path, Path]:
         raise YieldError(f"no results at {data_path}: run the experiment once without --render-only")
     data = json.loads(data_path.read_text(encoding="utf-8")) if data_path.is_file() else {"robots": {}}
     if entry is not None:
-        data["robots"][robot] = entry
+        data["robots"][robot] = merge_entry(data["robots"].get(robot), entry)
     write_json_atomic(data_path, data, indent=1)
     notes = out.with_name(out.stem + "_notes.md")
     findings = notes.read_text(encoding="utf-8") if notes.is_file() else ""

@@ -104,14 +104,23 @@ def _delay_table(results: dict[str, list[UnitResult]]) -> list[str]:
             "pooled over the units of each row (mean DD weighted by detections).", "", *lines, ""]
 
 
+def _runs_by(entry: dict[str, Any]) -> list[str]:
+    runs = entry.get("runs_by", {})
+    if len({c for commands in runs.values() for c in commands}) <= 1:
+        return []
+    return ["The commands that made each run's results:", "",
+            *(f"- {name}: " + "; ".join(f"`{c}`" for c in commands) for name, commands in runs.items()), ""]
+
+
 def _robot_section(robot: str, entry: dict[str, Any]) -> list[str]:
     s, gates = entry["settings"], entry["gates"]
     limit = gates["false_positives"]["fpn_per_hour_upper95_max_cf"]
     commits = sorted({r["commit"] for rows in entry["results"].values() for r in rows if r.get("commit")})
     lines = [f"## {robot}", "",
-             f"_Made by `{s['command']}` at commit `{entry['commit']}`, {entry['generated_utc']}, "
+             f"_Last run: `{s['command']}` at commit `{entry['commit']}`, {entry['generated_utc']}, "
              f"{entry['wall_s']:.0f} s (cached steps not re-run); jobs run at commit(s) "
              f"{', '.join(f'`{c}`' for c in commits) or '–'}._", "",
+             *_runs_by(entry),
              f"- baseline `{s['baseline']}` (sha256 of its files `{entry['baseline_sha256'][:16]}`); twin config "
              f"`{entry['twin_config_sha256'][:12]}`, fleet seed {entry['fleet_seed']}",
              f"- source collision pool: the `pool` split of `{s['source_fleet']}`, {entry['pool_files']} files, "

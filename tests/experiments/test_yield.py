@@ -211,3 +211,25 @@ def test_extra_baseline_seeds_train_once_on_the_source_fleets_training_split(tmp
     assert yield_experiment.seeded_baselines(tmp_path / "source.toml", (1,), tmp_path / "w", 1,
                                              messages.append) == {1: folders[1]}
     assert messages == []  # nothing simulated or trained again
+
+
+def test_a_later_run_keeps_the_runs_and_units_it_did_not_touch():
+    from pipelines.experiments.yield_experiment import merge_entry
+
+    old = _entry([_result("UR5-YLD-0001", True), _result("UR5-YLD-0002", False, ("detection.dd_mean_ms",))])
+    new = _entry([_result("UR5-YLD-0002", True)])
+    new["settings"] = {**new["settings"], "command": "fleet experiment yield --group held-out"}
+    new["results"]["top-down-40"] = new["results"]["shipped"]
+    new["recipes"]["top-down-40"] = {"name": "top-down-40", "summary": "new", "job": {}}
+    merged = merge_entry(old, new)
+    assert [r["serial"] for r in merged["results"]["shipped"]] == ["UR5-YLD-0001", "UR5-YLD-0002"]
+    assert [r["accepted"] for r in merged["results"]["shipped"]] == [True, True]  # the newer result wins
+    assert set(merged["recipes"]) == {"shipped", "top-down-40"}
+    assert merged["runs_by"]["top-down-40"] == ["fleet experiment yield --group held-out"]
+    assert merged["runs_by"]["shipped"] == ["fleet experiment yield --robot ur5",
+                                            "fleet experiment yield --group held-out"]
+    other = {**new, "baseline_sha256": "c" * 64}  # another baseline: nothing of the old entry is kept
+    assert merge_entry(old, other)["results"].keys() == other["results"].keys()
+    page = render_yield({"robots": {"ur5": merged}})
+    assert "- top-down-40: `fleet experiment yield --group held-out`" in page
+    assert "- shipped: `fleet experiment yield --robot ur5`; `fleet experiment yield --group held-out`" in page
