@@ -45,7 +45,11 @@ OUTPUT_NAME = "collision_probability"
 #: metadata_props every artifact carries; the loader refuses a file missing any of them.
 REQUIRED_METADATA = ("cobot_fleet.artifact_schema", "model_version", "threshold", "cf_ms", "input_layout",
                      "feature_version", "window_shape", "training_data_sha256", "detector")
-PARITY_TOLERANCE = 1e-5
+#: Largest |p_onnx − p_torch| an export may show. float32 rounding of a sharply trained MNN reaches about
+#: 1e-5 (1.16e-5 on a unit model that had passed its gates: docs/experiments/yield.md), while a wrong
+#: scaling, layout or BatchNorm fold moves probabilities by 1e-2 and more; the job also checks that the
+#: artifact raises the same false alarms on the holdout as torch.
+PARITY_TOLERANCE = 1e-4
 FOLDED_GRAPH = "folded-gemm"
 TORCH_GRAPH = "torch-dynamo"
 #: Builders `export_onnx` accepts: "auto" picks FOLDED_GRAPH for MNN and FC, TORCH_GRAPH otherwise.
@@ -81,7 +85,7 @@ def export_onnx(graph: ScoringGraph, metadata: Mapping[str, str], path: str | Pa
     """Export `graph` to a single-file ONNX at `path`, check torch parity, then publish atomically.
 
     `parity_windows` are raw windows [N, 6, W] (a few thousand, from real data); the export is refused
-    when max |p_onnx − p_torch| > 1e-5 on them (p_torch: the graph in float64, see `check_parity`),
+    when max |p_onnx − p_torch| > PARITY_TOLERANCE on them (p_torch: the graph in float64, see `check_parity`),
     whichever builder (EXPORT_BUILDERS) made the graph.
     Metadata values must be strings.
     """
