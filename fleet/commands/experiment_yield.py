@@ -35,7 +35,7 @@ def yield_cmd(
                                              "units; its 'pool' split gives the jobs' source collisions"),
     tuning: int = typer.Option(20, "--tuning", min=0, help="units looked at while changing the recipe"),
     held_out: int = typer.Option(20, "--held-out", min=0, help="units only reported, never tuned on"),
-    recipe: list[str] = typer.Option(["shipped"], "--recipe", help="recipes to run (repeat)"),
+    recipe: list[str] = typer.Option(["search-up-20", "top-down-40"], "--recipe", help="recipes to run (repeat)"),
     group: list[str] = typer.Option(["tuning", "held-out"], "--group", help="unit groups to run (repeat)"),
     baseline_seed: list[int] = typer.Option([], "--baseline-seed", help="also train a baseline with this seed on "
                                             "the source fleet's 'train' split and run the recipes on it (repeat)"),

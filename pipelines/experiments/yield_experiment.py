@@ -49,7 +49,7 @@ class YieldSettings(BaseModel):
     source_fleet: Path
     tuning: int = 20
     held_out: int = 20
-    recipes: tuple[str, ...] = ("shipped",)
+    recipes: tuple[str, ...] = ("search-up-20", "top-down-40")
     baseline_seeds: tuple[int, ...] = ()
     groups: tuple[str, ...] = GROUPS
     work: Path

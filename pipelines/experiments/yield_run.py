@@ -44,8 +44,9 @@ class Recipe(BaseModel):
 
 
 RECIPES: dict[str, Recipe] = {r.name: r for r in (
-    Recipe(name="shipped", summary="the service's job as shipped: r_col 'auto' (line search from 2.5 %), "
-                                   "20 epochs, threshold 0.99"),
+    Recipe(name="search-up-20", summary="the job's first schedule: r_col 'auto' searched upwards from 2.5 % "
+                                        "(doubling while slower than the target), 20 epochs at lr 8e-4",
+           job={"line_search": {"start": 0.025}, "max_epochs": 20, "lr": 0.0008}),
     Recipe(name="top-down-40", summary="line search from the top of the paper's sweep (10 %, halving on false "
                                        "alarms), 40 epochs at lr 1.6e-3: twice the steps of the shipped schedule",
            job={"line_search": {"start": 0.1}, "max_epochs": 40, "lr": 0.0016}),
@@ -108,8 +109,9 @@ def job_spec(unit: YieldUnit, recipe: Recipe, baseline: Path, source: Sequence[P
 
 
 def spec_digest(spec: FinetuneJobSpec, unit: YieldUnit) -> str:
-    """Return the sha256 of what decides a job's result: its spec and the unit's recordings."""
-    payload = {"spec": spec.model_dump(mode="json", exclude={"out"}), "unit": unit.manifest_sha256}
+    """Return the sha256 of what decides a job's figures: its spec (less where it writes and the version
+    name the artifact carries) and the unit's recordings."""
+    payload = {"spec": spec.model_dump(mode="json", exclude={"out", "model_version"}), "unit": unit.manifest_sha256}
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
 
 

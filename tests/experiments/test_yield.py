@@ -126,7 +126,7 @@ def test_render_only_without_results_says_what_to_do(tmp_path):
 def test_unknown_recipe_is_refused_before_anything_runs(tmp_path):
     res = runner.invoke(app, ["experiment", "yield", "--recipe", "magic", "--work", str(tmp_path / "w"),
                               "--out", str(tmp_path / "y.md")])
-    assert res.exit_code != 0 and "unknown recipe" in res.output and "shipped" in res.output
+    assert res.exit_code != 0 and "unknown recipe" in res.output and "search-up-20" in res.output
     assert not (tmp_path / "w").exists()
 
 
