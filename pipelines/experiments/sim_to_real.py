@@ -6,7 +6,7 @@ sources are twin M0609 units (pipelines/sim/fleets/sim_to_real.toml, the real lo
 resampled to the real arm's 100 Hz) and the new unit is the real arm. Per seed:
 
 - ``direct``: the twin baseline (MNN, Ver 4, `fleet train`'s default schedule) applied as it is;
-- ``finetuned``: the baseline fine-tuned (the job's defaults, pipelines.train.FINETUNE_DEFAULTS) on
+- ``finetuned``: the baseline fine-tuned (the job's first schedule: lr 8e-4, `--finetune-epochs`) on
   the real arm's free motion (pipelines.experiments.sim_to_real_data.real_free_motion) mixed with
   the twin sources' collision windows at r_col (2.5 %, the paper's best);
 - ``real``: an MNN trained the same way on the real collisions (the real train split);
@@ -67,6 +67,9 @@ __all__ = ["SimToRealError", "SimToRealSettings", "rerender", "run_sim_to_real"]
 
 COLLISION = "collision_session"
 FREE = "free_motion"
+#: The fine-tuning rate of the committed docs/real_transfer.md (the job's rate when it was made; the job now
+#: uses pipelines.train.FINETUNE_DEFAULTS, twice this).
+SIM_TO_REAL_FINETUNE_LR = 8e-4
 Log = Callable[[str], None]
 
 
@@ -195,7 +198,7 @@ def _finetune(ctx: _Context, baseline: Path, collisions: Sequence[Path], seed: i
     shutil.rmtree(tmp, ignore_errors=True)
     try:
         tuned, _ = finetune_network(detector, mixture, tmp / "train", seed=seed, max_epochs=ctx.s.finetune_epochs,
-                                    num_threads=ctx.s.threads)
+                                    lr=SIM_TO_REAL_FINETUNE_LR, num_threads=ctx.s.threads)
         tuned.save(tmp)
         shutil.rmtree(tmp / "train", ignore_errors=True)
         os.replace(tmp, folder)

@@ -48,7 +48,7 @@ RECIPES: dict[str, Recipe] = {r.name: r for r in (
                                         "(doubling while slower than the target), 20 epochs at lr 8e-4",
            job={"line_search": {"start": 0.025}, "max_epochs": 20, "lr": 0.0008}),
     Recipe(name="top-down-40", summary="line search from the top of the paper's sweep (10 %, halving on false "
-                                       "alarms), 40 epochs at lr 1.6e-3: twice the steps of the shipped schedule",
+                                       "alarms), 40 epochs at lr 1.6e-3: the job's defaults since this comparison",
            job={"line_search": {"start": 0.1}, "max_epochs": 40, "lr": 0.0016}),
 )}
 

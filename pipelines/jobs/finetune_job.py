@@ -2,8 +2,8 @@
 
 Entry point for the CLI and the fleet service: `run_finetune_job(spec)`. Steps: split the upload by
 time (the holdout is never trained on), mix source collisions at r_col (a number, or 'auto': a line
-search within 0.3125–10 % for the sensitivity of the baseline on its own units, capped at the
-gate's mean-DD limit), fine-tune, optionally calibrate the unit's threshold on a calibration slice,
+search within 0.3125–10 %, from 10 % down, for the sensitivity of the baseline on its own units, capped
+at the gate's mean-DD limit), fine-tune, optionally calibrate the unit's threshold on a calibration slice,
 evaluate on the holdouts, check the gates, and export `model.onnx` only when they pass. The
 verdict, resolved config, tries and curves are always written.
 """
@@ -53,7 +53,8 @@ class LineSearch(BaseModel):
     """The automatic collision-ratio search (reference/003 §IV-D)."""
 
     model_config = ConfigDict(extra="forbid")
-    start: float = Field(0.025, gt=0)
+    start: float = Field(0.1, gt=0, description="the first ratio tried: the top of the sweep, halved on false "
+                                                "alarms (a start at 2.5 % doubled up to 10 % for most units)")
     min_ratio: float = Field(0.003125, gt=0, description="never halves below this (the paper's sweep: 0.3125 %)")
     max_ratio: float = Field(0.1, gt=0, description="never doubles above this (the paper's sweep: 10 %)")
     max_tries: int = Field(5, ge=1, le=12)

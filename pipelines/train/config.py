@@ -67,9 +67,10 @@ def resolve_config(preset: str = "fast", **overrides: Any) -> TrainConfig:
         raise TrainConfigError(f"invalid training option {where}: {msg}") from None
 
 
-#: Fine-tuning defaults (the job's): 20 epochs of batch 2048 on 2 threads, Adam 8e-4 with cosine decay.
-#: The paper fine-tunes at a five times smaller learning rate than it trains (lr 2e-4 at batch 512
-#: here); batch 2048 scales that by 4 (linear scaling, fixed before measuring). On the twin it
-#: detects at least as well in about half the wall time (docs/experiments/finetune-schedule.md).
-FINETUNE_DEFAULTS: dict[str, Any] = {"lr": 8e-4, "max_epochs": 20, "batch_size": 2048, "schedule": "cosine",
+#: Fine-tuning defaults (the job's): 40 epochs of batch 2048 on 2 threads, Adam 1.6e-3 with cosine decay.
+#: The first schedule (20 epochs at 8e-4: the paper's five times smaller fine-tuning rate, lr 2e-4 at
+#: batch 512, scaled by 4 for batch 2048; docs/experiments/finetune-schedule.md) left the twin's long
+#: pushes detected too late on 1 new unit in 5; twice the steps at twice the rate, with the line search
+#: starting at 10 %, raised the first-pass yield on the same units (docs/experiments/yield.md).
+FINETUNE_DEFAULTS: dict[str, Any] = {"lr": 1.6e-3, "max_epochs": 40, "batch_size": 2048, "schedule": "cosine",
                                      "val_fraction": 0.0, "num_threads": 2}

@@ -17,14 +17,16 @@ GATES = load_gates()  # mean DD limit 20 ms, FPn upper bound limit with CF from 
 FP_LIMIT = GATES.false_positives.fpn_per_hour_upper95_max_cf
 
 
-def _context(outcomes: dict[float, tuple[float, float]]):
-    """A job context whose try at ratio r measures (FPn upper bound /h, mean source DD ms) = outcomes[r]."""
+def _context(outcomes: dict[float, tuple[float, float]], start: float = 0.025):
+    """A job context whose try at ratio r measures (FPn upper bound /h, mean source DD ms) = outcomes[r].
+
+    The policy tests start at 2.5 % (the first schedule's start) so that they can walk up and down."""
     def run_try(ratio: float, index: int):
         fpn, dd = outcomes[ratio]
         return f"model@{ratio}", Try(collision_ratio=ratio, target_windows=1000, collision_windows=int(1000 * ratio),
                                      select_fpn_per_hour_cf=fpn, select_fpn_upper95_cf=fpn, source_df_rate=0.0,
                                      source_dd_mean_ms=dd)
-    return SimpleNamespace(spec=SimpleNamespace(line_search=LineSearch()), gates=GATES, run_try=run_try)
+    return SimpleNamespace(spec=SimpleNamespace(line_search=LineSearch(start=start)), gates=GATES, run_try=run_try)
 
 
 def _target(baseline_dd_ms: float) -> SensitivityTarget:
@@ -99,6 +101,19 @@ def test_search_doubles_while_the_p95_delay_is_over_the_gate():
         return f"model@{ratio}", Try(collision_ratio=ratio, target_windows=1000, collision_windows=10,
                                      select_fpn_per_hour_cf=0.0, select_fpn_upper95_cf=0.0, source_df_rate=0.0,
                                      source_dd_mean_ms=18.0, source_dd_p95_ms=p95)
-    ctx = SimpleNamespace(spec=SimpleNamespace(line_search=LineSearch()), gates=GATES, run_try=run_try)
+    ctx = SimpleNamespace(spec=SimpleNamespace(line_search=LineSearch(start=0.025)), gates=GATES, run_try=run_try)
     model, tries = _search(ctx, _target(18.0))
     assert [t.collision_ratio for t in tries] == [0.025, 0.05, 0.1] and model == "model@0.1"
+
+
+def test_the_default_search_starts_at_the_top_and_halves_only_on_false_alarms():
+    assert LineSearch().start == LineSearch().max_ratio == 0.1
+    quiet = {0.1: (0.0, 17.0)}
+    model, tries = _search(_context(quiet, start=0.1), _target(22.0))
+    assert [t.collision_ratio for t in tries] == [0.1] and model == "model@0.1"
+    noisy = {0.1: (FP_LIMIT * 2, 15.0), 0.05: (FP_LIMIT / 2, 18.0)}
+    model, tries = _search(_context(noisy, start=0.1), _target(22.0))
+    assert [t.collision_ratio for t in tries] == [0.1, 0.05] and model == "model@0.05"
+    slow = {0.1: (0.0, 23.0)}  # slower than the gate at the top: nothing above to try
+    model, tries = _search(_context(slow, start=0.1), _target(22.0))
+    assert [t.collision_ratio for t in tries] == [0.1]
