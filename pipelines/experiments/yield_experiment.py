@@ -31,7 +31,7 @@ from pipelines.experiments.yield_units import (
     simulate_units,
 )
 from pipelines.jobs.finetune_job import baseline_sha256
-from pipelines.sim.fleet import MANIFEST_NAME, load_fleet_config, read_manifest, run_fleet
+from pipelines.sim.fleet import FleetConfig, is_simulated, load_fleet_config, read_manifest, run_fleet
 
 GROUPS = ("tuning", "held-out")
 
@@ -61,18 +61,22 @@ class YieldSettings(BaseModel):
     command: str
 
 
+def fleet_split(config: FleetConfig, split: str, why: str) -> FleetConfig:
+    """Return the part of a fleet config that records `split`: its sessions, and the units that record them."""
+    sessions = [s for s in config.sessions if s.split == split]
+    if not sessions:
+        raise YieldError(f"no {split!r} sessions: {why}")
+    roles = {r for s in sessions for r in s.roles}
+    return config.model_copy(update={"sessions": sessions, "units": [u for u in config.units if u.role in roles]})
+
+
 def source_pool(source_fleet: Path, work: Path, workers: int, log: Log) -> tuple[list[Path], dict]:
     """Simulate (once) the source units' `pool` split of the source fleet; return its files and manifest."""
     config = load_fleet_config(source_fleet)
-    sessions = [s for s in config.sessions if s.split == "pool"]
-    if not sessions:
-        raise YieldError(f"{source_fleet}: no 'pool' sessions: the jobs need source collisions the baseline "
-                         "never trained on")
-    pool = config.model_copy(update={"sessions": sessions,
-                                     "units": [u for u in config.units if u.role in sessions[0].roles]})
+    pool = fleet_split(config, "pool", f"{source_fleet}: the jobs need source collisions the baseline never "
+                                       "trained on")
     folder = work / "pool"
-    current = (folder / MANIFEST_NAME).is_file() and read_manifest(folder)["fleet"] == pool.model_dump(mode="json")
-    if not current:
+    if not is_simulated(folder, pool):
         log(f"simulating the source collision pool of {source_fleet}")
         run_fleet(pool, folder, workers=workers)
     manifest = read_manifest(folder)
@@ -91,11 +95,9 @@ def seeded_baselines(source_fleet: Path, seeds: tuple[int, ...], work: Path, wor
     if not seeds:
         return {}
     config = load_fleet_config(source_fleet)
-    sessions = [s for s in config.sessions if s.split == "train"]
-    roles = {r for s in sessions for r in s.roles}
-    train = config.model_copy(update={"sessions": sessions, "units": [u for u in config.units if u.role in roles]})
+    train = fleet_split(config, "train", f"{source_fleet}: extra baselines train on the source units' data")
     data = work / "source_train"
-    if not ((data / MANIFEST_NAME).is_file() and read_manifest(data)["fleet"] == train.model_dump(mode="json")):
+    if not is_simulated(data, train):
         log(f"simulating the source units' training data of {source_fleet}")
         run_fleet(train, data, workers=workers)
     files = [data / r["path"] for r in read_manifest(data)["recordings"]]

@@ -16,14 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from pipelines.sim.fleet import (
-    MANIFEST_NAME,
-    FleetConfig,
-    FleetSessions,
-    FleetUnit,
-    read_manifest,
-    run_fleet,
-)
+from pipelines.sim.fleet import FleetConfig, FleetSessions, FleetUnit, is_simulated, read_manifest, run_fleet
 
 #: The customer tools of new units, assigned in turn (kg): the baseline's three tools and the paper's
 #: unseen 3.3 kg test tool.
@@ -76,12 +69,6 @@ def _load_unit(folder: Path, serial: str, tool_kg: float, held_out: bool) -> Yie
     return YieldUnit(serial, tool_kg, held_out, paths(UPLOAD_SPLIT), paths(REVISIT_SPLIT), digest)
 
 
-def _is_current(folder: Path, config: FleetConfig) -> bool:
-    if not (folder / MANIFEST_NAME).is_file():
-        return False
-    return read_manifest(folder)["fleet"] == config.model_dump(mode="json")
-
-
 def simulate_units(robot: str, fleet_seed: int, tuning: int, held_out: int, work: Path, workers: int = 2,
                    twin: dict | None = None, log: Callable[[str], None] = print,
                    minutes: tuple[float, float] = (UPLOAD_MINUTES, REVISIT_MINUTES),
@@ -96,7 +83,7 @@ def simulate_units(robot: str, fleet_seed: int, tuning: int, held_out: int, work
             continue
         folder = work / "units" / serial
         config = unit_fleet_config(robot, fleet_seed, serial, tool, twin, *minutes)
-        if not _is_current(folder, config):
+        if not is_simulated(folder, config):
             log(f"simulating {serial} ({tool:g} kg tool, {minutes[0]:g} + {minutes[1]:g} min)")
             run_fleet(config, folder, workers=workers)
         units.append(_load_unit(folder, serial, tool, hidden))

@@ -226,6 +226,12 @@ def write_manifest(
     return write_json_atomic(out_dir / MANIFEST_NAME, manifest, indent=1, sort_keys=False)
 
 
+def is_simulated(out_dir: str | Path, config: FleetConfig) -> bool:
+    """Whether out_dir holds a complete simulation of exactly this fleet config (its manifest says so)."""
+    out_dir = Path(out_dir)
+    return (out_dir / MANIFEST_NAME).is_file() and read_manifest(out_dir)["fleet"] == config.model_dump(mode="json")
+
+
 def read_manifest(path: str | Path) -> dict[str, Any]:
     """Read a fleet manifest (file or folder); raise SimConfigError if it is missing or not ours."""
     path = Path(path)
