@@ -123,6 +123,9 @@ def _robot_section(robot: str, entry: dict[str, Any]) -> list[str]:
              *_runs_by(entry),
              f"- baseline `{s['baseline']}` (sha256 of its files `{entry['baseline_sha256'][:16]}`); twin config "
              f"`{entry['twin_config_sha256'][:12]}`, fleet seed {entry['fleet_seed']}",
+             *(f"- baseline {name} (`-baseline-s…` runs): trained by the command on the source fleet's `train` split "
+               f"with the committed baseline's recipe (sha256 of its files `{b['sha256'][:16]}`)"
+               for name, b in entry.get("baselines", {}).items()),
              f"- source collision pool: the `pool` split of `{s['source_fleet']}`, {entry['pool_files']} files, "
              f"{entry['pool_minutes']:.0f} min (manifest recordings sha256 `{entry['pool_sha256'][:16]}`)",
              f"- units: {s['tuning']} tuning + {s['held_out']} held out, drawn from the fleet seed like any "
