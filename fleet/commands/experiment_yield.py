@@ -12,14 +12,15 @@ from rich.console import Console
 from fleet.errors import user_errors
 
 DEFAULT_BASELINES = {"ur5": Path("deploy/baselines/mnn-ur5-twin")}
-DEFAULT_SOURCE_FLEETS = {"ur5": Path("pipelines/sim/fleets/transfer.toml")}
+DEFAULT_SOURCE_FLEETS = {"ur5": Path("pipelines/sim/fleets/transfer.toml"),
+                         "m0609": Path("pipelines/sim/fleets/yield_m0609.toml")}
 
 
-def yield_command_line(robot: str, baseline: Path, source_fleet: Path, tuning: int, held_out: int,
+def yield_command_line(robot: str, baseline: Path | None, source_fleet: Path, tuning: int, held_out: int,
                        recipes: list[str], groups: list[str], out: Path, baseline_seeds: Sequence[int] = ()) -> str:
     """Return the canonical command line of one run (recorded in the page)."""
     words = ["fleet experiment yield", f"--robot {robot}"]
-    words += [f"--baseline {baseline}"] if baseline != DEFAULT_BASELINES.get(robot) else []
+    words += [f"--baseline {baseline}"] if baseline not in (None, DEFAULT_BASELINES.get(robot)) else []
     words += [f"--source-fleet {source_fleet}"] if source_fleet != DEFAULT_SOURCE_FLEETS.get(robot) else []
     words += [f"--tuning {tuning}", f"--held-out {held_out}", *(f"--recipe {r}" for r in recipes)]
     words += [f"--group {g}" for g in groups] if set(groups) != {"tuning", "held-out"} else []
@@ -30,7 +31,7 @@ def yield_command_line(robot: str, baseline: Path, source_fleet: Path, tuning: i
 def yield_cmd(
     robot: str = typer.Option("ur5", "--robot", help="twin robot preset of the new units"),
     baseline: Path | None = typer.Option(None, "--baseline", help="baseline detector folder (default: the "
-                                         "committed one of the robot)"),
+                                         "committed one of the robot; without one, the first --baseline-seed)"),
     source_fleet: Path | None = typer.Option(None, "--source-fleet", help="fleet TOML of the baseline's source "
                                              "units; its 'pool' split gives the jobs' source collisions"),
     tuning: int = typer.Option(20, "--tuning", min=0, help="units looked at while changing the recipe"),
@@ -63,9 +64,8 @@ def yield_cmd(
         else:
             baseline = baseline or DEFAULT_BASELINES.get(robot)
             source_fleet = source_fleet or DEFAULT_SOURCE_FLEETS.get(robot)
-            if baseline is None or source_fleet is None:
-                raise YieldError(f"no committed baseline or source fleet for {robot!r}: pass --baseline and "
-                                 "--source-fleet")
+            if source_fleet is None:
+                raise YieldError(f"no committed source fleet for {robot!r}: pass --source-fleet")
             settings = YieldSettings(robot=robot, baseline=baseline, source_fleet=source_fleet, tuning=tuning,
                                      held_out=held_out, recipes=tuple(recipe), groups=tuple(group),
                                      baseline_seeds=tuple(baseline_seed),

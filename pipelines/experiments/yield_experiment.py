@@ -45,7 +45,7 @@ class YieldSettings(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
     robot: str
-    baseline: Path
+    baseline: Path | None = None  # None: the first of `baseline_seeds`, trained by the run
     source_fleet: Path
     tuning: int = 20
     held_out: int = 20
@@ -130,17 +130,22 @@ def run_yield(settings: YieldSettings, log: Log) -> tuple[Path, Path]:
         raise YieldError(f"unknown recipe(s) {unknown}; known: {', '.join(RECIPES)}")
     if unknown := [g for g in settings.groups if g not in GROUPS]:
         raise YieldError(f"unknown group(s) {unknown}; known: {', '.join(GROUPS)}")
+    if settings.baseline is None and not settings.baseline_seeds:
+        raise YieldError(f"no baseline for {settings.robot!r}: pass --baseline, or --baseline-seed to train one "
+                         "on the source fleet's 'train' split")
     started, commit = time.perf_counter(), git_commit()
+    source_config = load_fleet_config(settings.source_fleet)
     source, pool_manifest = source_pool(settings.source_fleet, settings.work, settings.workers, log)
     fleet_seed = pool_manifest["fleet"]["fleet_seed"]
     units = simulate_units(settings.robot, fleet_seed, settings.tuning, settings.held_out, settings.work,
-                           settings.workers, log=log, minutes=(settings.upload_minutes, settings.revisit_minutes),
+                           settings.workers, twin=source_config.twin, log=log, minutes=(settings.upload_minutes, settings.revisit_minutes),
                            held_out_flags=tuple(GROUPS.index(g) == 1 for g in settings.groups))
     baselines = seeded_baselines(settings.source_fleet, settings.baseline_seeds, settings.work, settings.workers, log)
+    main_baseline = settings.baseline or baselines.pop(settings.baseline_seeds[0])
     results: dict[str, list[UnitResult]] = {}
     recipes = {}
     for name in settings.recipes:
-        runs = [(RECIPES[name], settings.baseline)] + [
+        runs = [(RECIPES[name], main_baseline)] + [
             (RECIPES[name].model_copy(update={"name": f"{name}-baseline-s{seed}",
                                               "summary": f"{RECIPES[name].summary}; baseline seed {seed}"}), folder)
             for seed, folder in baselines.items()]
@@ -153,7 +158,7 @@ def run_yield(settings: YieldSettings, log: Log) -> tuple[Path, Path]:
              "generated_utc": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
              "wall_s": time.perf_counter() - started, "fleet_seed": fleet_seed,
              "twin_config_sha256": pool_manifest["twin_config_sha256"],
-             "baseline_sha256": baseline_sha256(settings.baseline),
+             "baseline": str(main_baseline), "baseline_sha256": baseline_sha256(main_baseline),
              "pool_sha256": _digest(pool_manifest["recordings"]), "pool_files": len(source),
              "pool_minutes": sum(r["duration_s"] for r in pool_manifest["recordings"]) / 60.0,
              "upload_minutes": settings.upload_minutes, "revisit_minutes": settings.revisit_minutes,

@@ -112,6 +112,13 @@ def _runs_by(entry: dict[str, Any]) -> list[str]:
             *(f"- {name}: " + "; ".join(f"`{c}`" for c in commands) for name, commands in runs.items()), ""]
 
 
+def _trained_by(settings: dict[str, Any]) -> str:
+    if settings["baseline"] is not None:
+        return ""
+    return (f", seed {settings['baseline_seeds'][0]}, trained by the command on the source fleet's `train` split "
+            "with the committed UR5 baseline's recipe")
+
+
 def _robot_section(robot: str, entry: dict[str, Any]) -> list[str]:
     s, gates = entry["settings"], entry["gates"]
     limit = gates["false_positives"]["fpn_per_hour_upper95_max_cf"]
@@ -121,7 +128,8 @@ def _robot_section(robot: str, entry: dict[str, Any]) -> list[str]:
              f"{entry['wall_s']:.0f} s (cached steps not re-run); jobs run at commit(s) "
              f"{', '.join(f'`{c}`' for c in commits) or '–'}._", "",
              *_runs_by(entry),
-             f"- baseline `{s['baseline']}` (sha256 of its files `{entry['baseline_sha256'][:16]}`); twin config "
+             f"- baseline `{entry.get('baseline', s['baseline'])}`{_trained_by(s)} (sha256 of its files "
+             f"`{entry['baseline_sha256'][:16]}`); twin config "
              f"`{entry['twin_config_sha256'][:12]}`, fleet seed {entry['fleet_seed']}",
              *(f"- baseline {name} (`-baseline-s…` runs): trained by the command on the source fleet's `train` split "
                f"with the committed baseline's recipe (sha256 of its files `{b['sha256'][:16]}`)"

@@ -130,6 +130,22 @@ def test_unknown_recipe_is_refused_before_anything_runs(tmp_path):
     assert not (tmp_path / "w").exists()
 
 
+def test_a_robot_without_a_committed_baseline_needs_one_or_a_seed_to_train(tmp_path):
+    res = runner.invoke(app, ["experiment", "yield", "--robot", "m0609", "--work", str(tmp_path / "w"),
+                              "--out", str(tmp_path / "y.md")])
+    assert res.exit_code != 0 and "no baseline for 'm0609'" in res.output and "--baseline-seed" in res.output
+    assert not (tmp_path / "w").exists()
+
+
+def test_the_m0609_source_fleet_trains_a_baseline_and_pools_collisions_apart():
+    from fleet.commands.experiment_yield import DEFAULT_SOURCE_FLEETS
+    from pipelines.sim.fleet import load_fleet_config
+
+    config = load_fleet_config(DEFAULT_SOURCE_FLEETS["m0609"])
+    assert config.robot == "m0609" and {s.split for s in config.sessions} == {"train", "pool"}
+    assert {u.role for u in config.units} == {"source"}
+
+
 SOURCE_FLEET = """
 fleet_seed = 5
 robot = "ur5"
