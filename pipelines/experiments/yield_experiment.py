@@ -138,7 +138,8 @@ def run_yield(settings: YieldSettings, log: Log) -> tuple[Path, Path]:
     source, pool_manifest = source_pool(settings.source_fleet, settings.work, settings.workers, log)
     fleet_seed = pool_manifest["fleet"]["fleet_seed"]
     units = simulate_units(settings.robot, fleet_seed, settings.tuning, settings.held_out, settings.work,
-                           settings.workers, twin=source_config.twin, log=log, minutes=(settings.upload_minutes, settings.revisit_minutes),
+                           settings.workers, twin=source_config.twin, log=log,
+                           minutes=(settings.upload_minutes, settings.revisit_minutes),
                            held_out_flags=tuple(GROUPS.index(g) == 1 for g in settings.groups))
     baselines = seeded_baselines(settings.source_fleet, settings.baseline_seeds, settings.work, settings.workers, log)
     main_baseline = settings.baseline or baselines.pop(settings.baseline_seeds[0])
