@@ -51,8 +51,9 @@ def finetune_cmd(
     target: list[Path] = typer.Option(..., "--target", help="the unit's free-motion upload, in time order"),
     source_collisions: list[Path] = typer.Option(..., "--source-collisions", help="source collision recordings"),
     out: Path = typer.Option(..., "--out", help="job folder: verdict.json, job.json, curves.csv, model.onnx"),
-    collision_ratio: str = typer.Option("0.025", "--collision-ratio", callback=_checked_ratio,
-                                        help="r_col, or 'auto' (line search)"),
+    collision_ratio: str = typer.Option("auto", "--collision-ratio", callback=_checked_ratio,
+                                        help="r_col: 'auto' (the line search, as the service runs it) or a "
+                                        "fixed ratio such as 0.025"),
     gates: Path | None = typer.Option(None, "--gates", help="gate file (TOML); default: the packaged gates"),
     holdout_minutes: float = typer.Option(15.0, "--holdout-minutes", callback=finite(0.0, low_open=True),
                                           help="last minutes of the upload, never trained"),

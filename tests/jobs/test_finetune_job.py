@@ -77,7 +77,7 @@ def test_the_baselines_own_training_collisions_are_refused_as_evidence(transfer_
 def _cli_args(data, out: Path, gates: Path) -> list[str]:
     """`fleet finetune` arguments for a one-epoch job on the test fleet."""
     args = ["finetune", "--baseline", str(data.baseline_dir), "--out", str(out), "--holdout-minutes", "1",
-            "--max-epochs", "1", "--gates", str(gates)]
+            "--max-epochs", "1", "--gates", str(gates), "--collision-ratio", "0.025"]
     args += [x for p in data.target_upload for x in ("--target", str(p))]
     return args + [x for p in data.source_pool for x in ("--source-collisions", str(p))]
 

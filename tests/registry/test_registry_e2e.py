@@ -33,6 +33,7 @@ def fleet(*args: str, code: int = 0) -> subprocess.CompletedProcess[str]:
 def _finetune(data, out: Path, gates: Path, home: Path) -> list[str]:
     args = ["finetune", "--baseline", str(data.baseline_dir), "--out", str(out), "--holdout-minutes", "1",
             "--max-epochs", "1", "--batch-size", "64", "--threads", "1", "--gates", str(gates), "--publish",
+            "--collision-ratio", "0.025",
             "--baseline-ref", "mnn-ur5@production", "--home", str(home), "--actor", "eol-station-3"]
     args += [x for p in data.target_upload for x in ("--target", str(p))]
     return args + [x for p in data.source_pool for x in ("--source-collisions", str(p))]
