@@ -15,9 +15,8 @@ import numpy as np
 
 from pipelines.data.recording import Recording
 from pipelines.evaluate.events import segment_start_mask
-from pipelines.evaluate.metrics import event_outcome
+from pipelines.evaluate.metrics import alarm_outcome
 from pipelines.evaluate.scoring import score_recordings
-from pipelines.evaluate.streaming import continuous_filter
 from pipelines.models.base import load_detector
 
 #: Label-length classes (ms): impacts, short pushes, long pushes.
@@ -40,8 +39,8 @@ def event_delays(model_dir: Path, recordings: Sequence[Recording], threshold: fl
     for rec, part in zip(recordings, score_recordings([load_detector(model_dir)], recordings), strict=True):
         dt_ms = 1e3 / rec.header.rate_hz
         start = segment_start_mask(part.segments, len(rec))
-        alarms = continuous_filter(np.asarray(part.probability) > threshold, max(1, round(cf_ms / dt_ms)), start)
-        outcome = event_outcome(alarms, rec.collision.astype(bool), start, round(grace_ms / dt_ms), 0)
+        outcome = alarm_outcome(np.asarray(part.probability), rec.collision.astype(bool), start, threshold,
+                                max(1, round(cf_ms / dt_ms)), round(grace_ms / dt_ms), 0)
         for i in range(outcome.events.size):
             first = int(outcome.first_alarm[i])
             length = float(outcome.events.stop[i] - outcome.events.start[i]) * dt_ms
