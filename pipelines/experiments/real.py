@@ -43,6 +43,8 @@ class Recipe:
     summary: str = ""
     cli: str = ""
     labels: str = "switch"
+    #: A training log left out of fitting; the threshold is calibrated on its free motion instead.
+    calibration_log: str | None = None
 
     @property
     def learned(self) -> bool:
@@ -70,6 +72,11 @@ RECIPES: dict[str, Recipe] = {r.name: r for r in (
            _TRAIN + " --val-fraction 0.15 --scaler-quantile 0.001"),
     Recipe("paper-batch", "mnn", {**_SHIPPED, "batch_size": 1000},
            "the paper's batch of 1000 (fast preset otherwise)", _TRAIN + " --val-fraction 0.15 --batch-size 1000"),
+    Recipe("heldout-calibration", "mnn", {"val_fraction": 0.0},
+           "the fixed recipe trained without tool log 6; its threshold is calibrated on log 6's free motion, "
+           "which it never saw (a unit's threshold set on its held-out upload)",
+           "fleet train --data <train split without tool5kg_log6> --detector mnn --input ver4 --seed S",
+           calibration_log="tool5kg_log6.csv.gz"),
     Recipe("mob-paper", "mob", {"policy": "paper"},
            "MOB + friction, thresholds 25 % / 100 % of the max training error (eq. 18)",
            "fleet train --detector mob --mob-policy paper"),
@@ -87,6 +94,8 @@ def _key(recipe: Recipe, seed: int, data_sha256: Sequence[str]) -> str:
                               "data": list(data_sha256)}
     if recipe.labels != "switch":
         fields["labels"] = recipe.labels
+    if recipe.calibration_log is not None:
+        fields["calibration_log"] = recipe.calibration_log
     text = json.dumps(fields, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
@@ -120,8 +129,11 @@ def detector_score(detector: Detector, recording: Recording) -> np.ndarray:
 
 def recipe_scores(recipe: Recipe, seed: int, train: Sequence[Recording], validation: Sequence[Recording],
                   work_dir: Path, data_sha256: Sequence[str], threads: int = 1,
-                  log: Callable[[str], None] = lambda _: None) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """Return (training-log scores, validation-log scores) of `recipe` at `seed`, trained or from cache."""
+                  log: Callable[[str], None] = lambda _: None,
+                  left_out: Sequence[int] = ()) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Return (training-log scores, validation-log scores) of `recipe` at `seed`, trained or from cache.
+
+    `left_out`: indices of training logs not fitted on (still scored: the recipe calibrates on them)."""
     from pipelines.train import train_detector
 
     folder = Path(work_dir) / f"{recipe.name}-s{seed}-{_key(recipe, seed, data_sha256)}"
@@ -131,12 +143,12 @@ def recipe_scores(recipe: Recipe, seed: int, train: Sequence[Recording], validat
         return cached[0], cached[1]
     log(f"training {recipe.name} seed {seed} → {folder}")
     options = dict(recipe.options)
-    fit_on: Sequence[Recording] = train
+    fit_on: Sequence[Recording] = [r for i, r in enumerate(train) if i not in set(left_out)]
     if recipe.labels == "response":
         from pipelines.experiments.real_labels import align_labels, fit_residual
 
         residual = fit_residual(train)
-        fit_on = [align_labels(r, residual) for r in train]
+        fit_on = [align_labels(r, residual) for r in fit_on]
     if recipe.learned:
         options.setdefault("num_threads", threads)
     model = train_detector(recipe.detector, "ver4", fit_on, out_dir=folder / "model", seed=seed, **options)
@@ -184,15 +196,20 @@ class SeedFigures:
 
 def seed_figures(seed: int, train_scores: Sequence[np.ndarray], val_scores: Sequence[np.ndarray],
                  train: Sequence[Recording], validation: Sequence[Recording], own_threshold: float,
-                 aligned: Sequence[Recording], budget_per_h: float = FP_BUDGET_PER_H) -> SeedFigures:
+                 aligned: Sequence[Recording], budget_per_h: float = FP_BUDGET_PER_H,
+                 calibrate_on: Sequence[int] | None = None) -> SeedFigures:
     """Validation figures: at the detector's own threshold, calibrated on training logs, matched on validation.
 
+    `calibrate_on`: the training logs (indices) whose free motion sets the calibrated thresholds
+    (default: all of them).
     `aligned` are the validation logs with labels starting at the torque response
     (pipelines.experiments.real_labels): `from_response` is the wide matched point judged on them.
     The `_cf` points choose their threshold with the CF on (a CF tuned to the false-alarm budget).
     """
-    t_plain = threshold_for_budget(train_scores, train, budget_per_h)
-    t_cf = threshold_for_budget(train_scores, train, budget_per_h, CF_MS)
+    chosen = range(len(train)) if calibrate_on is None else calibrate_on
+    cal_scores, cal_logs = [train_scores[i] for i in chosen], [train[i] for i in chosen]
+    t_plain = threshold_for_budget(cal_scores, cal_logs, budget_per_h)
+    t_cf = threshold_for_budget(cal_scores, cal_logs, budget_per_h, CF_MS)
     wide = at_budget(val_scores, validation, WIDE_BUDGET_PER_H)
     return SeedFigures(seed=seed, shipped=figures(val_scores, validation, own_threshold),
                        shipped_cf=figures(val_scores, validation, own_threshold, CF_MS),

@@ -17,6 +17,7 @@ MAIN_ROWS: tuple[tuple[str, str], ...] = (
     ("shipped", "paper's recipe as shipped"),
     ("full-data", "fixed recipe"),
     ("full-data+ensemble", "best recipe"),
+    ("heldout-calibration", "fixed recipe, threshold on held-out free motion"),
     ("shipped+ensemble", "shipped, AND ensemble"),
     ("mob-paper", "MOB + friction, paper thresholds"),
     ("mob-ksigma", "MOB + friction, k·σ for event F1"),
@@ -71,6 +72,8 @@ def _main_table(result: RealResult) -> list[str]:
             continue
         figs = recipe.figures()
         for label, plain, cf in points:
+            if recipe.calibration_log is not None and label.startswith("calibrated on train"):
+                label = f"calibrated on held-out {recipe.calibration_log.split('.')[0]}, ≤ {result.fp_budget_per_h:g}/h"
             a = [plain(s) for s in figs]
             cells = _cells(a)
             with_cf = _cf_cells([cf(s) for s in figs])

@@ -40,6 +40,8 @@ class RecipeResult(BaseModel):
     summary: str
     command: str
     members: list[str] = Field(description="per entry of `seeds`: the seed, or 's1+s2' for an ensemble")
+    calibration_log: str | None = Field(None, description="the held-out training log the calibrated "
+                                        "thresholds come from (None: all training logs)")
     seeds: list[dict[str, Any]]
 
     def figures(self) -> list[SeedFigures]:
@@ -111,6 +113,14 @@ def _ensembles(name: str, per_seed: dict[int, tuple[list[np.ndarray], list[np.nd
                         members=members, seeds=rows)
 
 
+def _left_out(calibration_log: str | None, train_names: Sequence[str]) -> list[int]:
+    if calibration_log is None:
+        return []
+    if calibration_log not in train_names:
+        raise ValueError(f"calibration log {calibration_log!r} is not in the training split {list(train_names)}")
+    return [train_names.index(calibration_log)]
+
+
 def run_real(shared_dir: str | Path, work_dir: str | Path, recipes: Sequence[str], seeds: Sequence[int],
              command: str, ensembles: Sequence[str] = (), threads: int = 1, max_epochs: int | None = None,
              log: Callable[[str], None] = lambda _: None) -> RealResult:
@@ -125,6 +135,7 @@ def run_real(shared_dir: str | Path, work_dir: str | Path, recipes: Sequence[str
     train = import_split(shared_dir, "train", work / "recordings")
     validation = import_split(shared_dir, "validation", work / "recordings")
     logs = [log_ for split in ("train", "validation") for log_ in real_logs(shared_dir, split)]
+    train_names = [x.path.name for x in logs if x.split == "train"]
     hashes = [x.sha256 for x in logs]
     residual = fit_residual(train)
     aligned = [align_labels(r, residual) for r in validation]
@@ -136,11 +147,14 @@ def run_real(shared_dir: str | Path, work_dir: str | Path, recipes: Sequence[str
         if recipe.learned and max_epochs is not None:
             recipe = dataclasses.replace(recipe, options={**recipe.options, "max_epochs": max_epochs})
         own = OWN_THRESHOLD["mob" if recipe.detector == "mob" else "mnn"]
-        per_seed = {s: recipe_scores(recipe, s, train, validation, work / "models", hashes, threads, log)
+        left_out = _left_out(recipe.calibration_log, train_names)
+        per_seed = {s: recipe_scores(recipe, s, train, validation, work / "models", hashes, threads, log, left_out)
                     for s in (seeds if recipe.learned else seeds[:1])}
-        rows = [seed_figures(s, *per_seed[s], train, validation, own, aligned).to_json() for s in per_seed]
+        rows = [seed_figures(s, *per_seed[s], train, validation, own, aligned,
+                             calibrate_on=left_out or None).to_json() for s in per_seed]
         results.append(RecipeResult(name=name, summary=recipe.summary, command=recipe.cli,
-                                    members=[f"s{s}" for s in per_seed], seeds=rows))
+                                    members=[f"s{s}" for s in per_seed], seeds=rows,
+                                    calibration_log=recipe.calibration_log))
         if name in ensembles and recipe.learned:
             pair = _ensembles(name, per_seed, train, validation, aligned)
             if pair is not None:

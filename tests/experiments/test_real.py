@@ -107,3 +107,36 @@ def test_the_budget_k_is_the_smallest_within_budget_else_the_largest():
     table = [{"k": 2.0, "fpn_per_hour": 900.0}, {"k": 4.0, "fpn_per_hour": 29.0}, {"k": 6.0, "fpn_per_hour": 3.0}]
     assert budget_k(table, 30.0) == 4.0
     assert budget_k(table, 1.0) == 6.0
+
+
+def test_a_held_out_log_alone_sets_the_calibrated_threshold():
+    from pipelines.experiments.real import seed_figures
+
+    rng = np.random.default_rng(5)
+    n = 36000
+    label = np.zeros(n, dtype=bool)
+    for onset in range(1000, n - 1000, 1500):
+        label[onset:onset + 50] = True
+    rec = recording(label)
+    seen = np.clip(rng.beta(1, 60, n) + label * 0.5, 0, 1).astype(np.float32)  # overconfident: trained on
+    unseen = np.clip(rng.beta(1, 12, n) + label * 0.5, 0, 1).astype(np.float32)  # the log it never saw
+    train_scores, train = [seen, unseen], [rec, rec]
+    every = seed_figures(1, train_scores, [unseen], train, [rec], 0.99, [rec])
+    held_out = seed_figures(1, train_scores, [unseen], train, [rec], 0.99, [rec], calibrate_on=[1])
+    assert held_out.calibrated.threshold == threshold_for_budget([unseen], [rec], 30.0)
+    assert held_out.calibrated.threshold > every.calibrated.threshold
+    assert held_out.calibrated.fpn_per_hour <= 30.0 < every.calibrated.fpn_per_hour
+
+
+def test_a_calibration_log_must_be_one_of_the_training_logs():
+    import pytest
+
+    from pipelines.experiments.real import RECIPES
+    from pipelines.experiments.real_logs import REAL_SPLIT
+    from pipelines.experiments.real_run import _left_out
+
+    names = list(REAL_SPLIT["train"][2])
+    assert _left_out(RECIPES["heldout-calibration"].calibration_log, names) == [names.index("tool5kg_log6.csv.gz")]
+    assert _left_out(None, names) == []
+    with pytest.raises(ValueError, match="tool5kg_log7.csv.gz.*not in the training split"):
+        _left_out("tool5kg_log7.csv.gz", names)
