@@ -13,6 +13,7 @@ matched FP rate on validation.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 from collections.abc import Callable, Sequence
@@ -45,6 +46,8 @@ class Recipe:
     labels: str = "switch"
     #: A training log left out of fitting; the threshold is calibrated on its free motion instead.
     calibration_log: str | None = None
+    #: "mob": the network sees τ_MOB; "friction-compensated": τ_MOB − τ_f, friction fitted on training free motion.
+    residual: str = "mob"
 
     @property
     def learned(self) -> bool:
@@ -77,6 +80,10 @@ RECIPES: dict[str, Recipe] = {r.name: r for r in (
            "which it never saw (a unit's threshold set on its held-out upload)",
            "fleet train --data <train split without tool5kg_log6> --detector mnn --input ver4 --seed S",
            calibration_log="tool5kg_log6.csv.gz"),
+    Recipe("friction-input", "mnn", {"val_fraction": 0.0},
+           "the fixed recipe on the friction-compensated residual τ_MOB − τ_f (Coulomb + viscous fitted on the "
+           "training logs' free motion) in place of τ_MOB", _TRAIN + " on logs whose τ_MOB is friction-compensated",
+           residual="friction-compensated"),
     Recipe("mob-paper", "mob", {"policy": "paper"},
            "MOB + friction, thresholds 25 % / 100 % of the max training error (eq. 18)",
            "fleet train --detector mob --mob-policy paper"),
@@ -96,6 +103,8 @@ def _key(recipe: Recipe, seed: int, data_sha256: Sequence[str]) -> str:
         fields["labels"] = recipe.labels
     if recipe.calibration_log is not None:
         fields["calibration_log"] = recipe.calibration_log
+    if recipe.residual != "mob":
+        fields["residual"] = recipe.residual
     text = json.dumps(fields, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
@@ -113,6 +122,18 @@ def _load_scores(path: Path, count: int) -> list[np.ndarray] | None:
     except (OSError, KeyError, ValueError):
         return None
     return scores if len(scores) == count else None
+
+
+def _friction_compensated(fit_on: Sequence[Recording], *more: Sequence[Recording]) -> list[list[Recording]]:
+    """Every recording with τ_MOB replaced by τ_MOB − τ_f, the friction fitted on `fit_on`'s free motion."""
+    from pipelines.experiments.real_labels import fit_residual
+
+    residual = fit_residual(fit_on)
+
+    def swap(rec: Recording) -> Recording:
+        tau = residual.external_torque(rec).astype(rec.tau_mob.dtype)
+        return dataclasses.replace(rec, signals={**rec.signals, "tau_mob": tau})
+    return [[swap(r) for r in recs] for recs in (fit_on, *more)]
 
 
 def detector_score(detector: Detector, recording: Recording) -> np.ndarray:
@@ -149,6 +170,8 @@ def recipe_scores(recipe: Recipe, seed: int, train: Sequence[Recording], validat
 
         residual = fit_residual(train)
         fit_on = [align_labels(r, residual) for r in fit_on]
+    if recipe.residual == "friction-compensated":
+        fit_on, train, validation = _friction_compensated(fit_on, train, validation)
     if recipe.learned:
         options.setdefault("num_threads", threads)
     model = train_detector(recipe.detector, "ver4", fit_on, out_dir=folder / "model", seed=seed, **options)

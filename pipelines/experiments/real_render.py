@@ -18,6 +18,7 @@ MAIN_ROWS: tuple[tuple[str, str], ...] = (
     ("full-data", "fixed recipe"),
     ("full-data+ensemble", "best recipe"),
     ("heldout-calibration", "fixed recipe, threshold on held-out free motion"),
+    ("friction-input", "fixed recipe on the friction-compensated residual"),
     ("shipped+ensemble", "shipped, AND ensemble"),
     ("mob-paper", "MOB + friction, paper thresholds"),
     ("mob-ksigma", "MOB + friction, k·σ for event F1"),

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from pipelines.data.recording import SIGNALS, Recording, RecordingHeader
@@ -140,3 +142,20 @@ def test_a_calibration_log_must_be_one_of_the_training_logs():
     assert _left_out(None, names) == []
     with pytest.raises(ValueError, match="tool5kg_log7.csv.gz.*not in the training split"):
         _left_out("tool5kg_log7.csv.gz", names)
+
+
+def test_the_friction_input_replaces_tau_mob_by_what_the_friction_model_leaves():
+    from pipelines.experiments.real import _friction_compensated
+
+    rng = np.random.default_rng(7)
+    n = 6000
+    label = np.zeros(n, dtype=bool)
+    label[3000:3060] = True
+    base = recording(label, seed=1)
+    dq = base.signals["dq"].astype(np.float64)
+    friction = 4.0 * np.sign(dq) + 2.0 * dq  # Coulomb + viscous per joint
+    tau = (friction + rng.normal(0, 0.05, (n, 6))).astype(np.float32)
+    rec = dataclasses.replace(base, signals={**base.signals, "tau_mob": tau})
+    [fitted], [other] = _friction_compensated([rec], [rec])
+    assert np.std(fitted.tau_mob) < 0.1 * np.std(rec.tau_mob)  # the friction is taken out
+    assert np.array_equal(other.tau_mob, fitted.tau_mob) and np.array_equal(other.dq, rec.dq)
