@@ -28,7 +28,7 @@ from pipelines.evaluate.ranking import confusion_at, ranking_aucs
 from pipelines.evaluate.report import DelayStats, DetectionReport, SampleMetrics
 from pipelines.evaluate.streaming import continuous_filter
 
-__all__ = ["EventOutcome", "RecordingScores", "alarm_outcome", "evaluate_detection", "evaluate_many", "event_outcome"]
+__all__ = ["EventOutcome", "RecordingScores", "evaluate_detection", "evaluate_many", "event_outcome"]
 
 
 class RecordingScores(NamedTuple):
@@ -115,13 +115,6 @@ def event_outcome(alarms: np.ndarray, label: np.ndarray, segment_start: np.ndarr
     return EventOutcome(events, first_alarm, int(np.count_nonzero(~inside)), n - covered)
 
 
-def alarm_outcome(score: np.ndarray, label: np.ndarray, segment_start: np.ndarray, threshold: float,
-                  cf_samples: int, grace_samples: int, tolerance_samples: int) -> EventOutcome:
-    """Alarm where `score` > threshold, hold it through the CF, and match it to the events (per event)."""
-    alarms = continuous_filter(score > threshold, cf_samples, segment_start)
-    return event_outcome(alarms, label, segment_start, grace_samples, tolerance_samples)
-
-
 def _delay_stats(delays_ms: np.ndarray) -> DelayStats:
     if delays_ms.size == 0:
         return DelayStats(mean=None, median=None, p95=None, max=None)
@@ -143,8 +136,8 @@ def _sample_metrics(
 def _report(score: np.ndarray, label: np.ndarray, segment_start: np.ndarray, s: _Settings,
             members: int, recordings: int, tool_kg: float | None) -> DetectionReport:
     """Evaluate one (possibly concatenated) timeline of AND-ensemble scores."""
-    outcome = alarm_outcome(score, label, segment_start, s.threshold, s.cf_samples, s.grace_samples,
-                            s.tolerance_samples)
+    alarms = continuous_filter(score > s.threshold, s.cf_samples, segment_start)
+    outcome = event_outcome(alarms, label, segment_start, s.grace_samples, s.tolerance_samples)
     events = outcome.events.size
     detected = int(np.count_nonzero(outcome.detected))
     missed = events - detected

@@ -14,10 +14,8 @@ from typing import NamedTuple
 import numpy as np
 
 from pipelines.data.recording import Recording
-from pipelines.evaluate.events import segment_start_mask
-from pipelines.evaluate.metrics import alarm_outcome
-from pipelines.evaluate.scoring import score_recordings
 from pipelines.models.base import load_detector
+from pipelines.report.evidence import scored_events
 
 #: Label-length classes (ms): impacts, short pushes, long pushes.
 DURATION_BINS_MS = ((0.0, 60.0, "impact (< 60 ms)"), (60.0, 500.0, "short push (60–500 ms)"),
@@ -35,17 +33,14 @@ class EventDelay(NamedTuple):
 def event_delays(model_dir: Path, recordings: Sequence[Recording], threshold: float, cf_ms: float,
                  grace_ms: float) -> list[EventDelay]:
     """Return every collision event of `recordings` with the model's delay at the gates' settings."""
+    detector = load_detector(model_dir)
     out = []
-    for rec, part in zip(recordings, score_recordings([load_detector(model_dir)], recordings), strict=True):
+    for part in scored_events(list(recordings), lambda r: np.asarray(detector.score(r), dtype=np.float32),
+                              threshold, cf_ms, grace_ms):
+        rec, events = part.recording, part.events.events
         dt_ms = 1e3 / rec.header.rate_hz
-        start = segment_start_mask(part.segments, len(rec))
-        outcome = alarm_outcome(np.asarray(part.probability), rec.collision.astype(bool), start, threshold,
-                                max(1, round(cf_ms / dt_ms)), round(grace_ms / dt_ms), 0)
-        for i in range(outcome.events.size):
-            first = int(outcome.first_alarm[i])
-            length = float(outcome.events.stop[i] - outcome.events.start[i]) * dt_ms
-            delay = None if first < 0 else max(first - int(outcome.events.start[i]), 0) * dt_ms
-            out.append(EventDelay(rec.header.tool_mass_kg, length, delay))
+        for start, stop, delay in zip(events.start, events.stop, part.delays_ms(), strict=True):
+            out.append(EventDelay(rec.header.tool_mass_kg, float(stop - start) * dt_ms, delay))
     return out
 
 

@@ -11,12 +11,12 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from pipelines.data.recording import Recording, content_hash, read_recording
-from pipelines.evaluate import alarms_from_probability, event_outcome, runs_of
+from pipelines.evaluate import EventOutcome, alarms_from_probability, event_outcome, runs_of
 from pipelines.report.model import Evidence, FalseAlarms, Trace
 from pipelines.train.mixture import split_source, split_target
 
@@ -88,20 +88,41 @@ def _pick(events: list[tuple[int, float | None]], detected: int, missed: int) ->
     return chosen + misses
 
 
+class ScoredRecording(NamedTuple):
+    """One held-out collision recording scored by a model: P(collision), its alarms, the matched events."""
+
+    recording: Recording
+    probability: np.ndarray
+    alarms: np.ndarray
+    events: EventOutcome
+
+    def delays_ms(self) -> list[float | None]:
+        """Return each event's detection delay in ms, in event order (None: missed)."""
+        ms = 1e3 / self.recording.header.rate_hz
+        return [None if first < 0 else float(max(first - start, 0) * ms)
+                for first, start in zip(self.events.first_alarm, self.events.events.start, strict=True)]
+
+
+def scored_events(recordings: list[Recording], scorer: Scorer, threshold: float, cf_ms: float,
+                  grace_ms: float) -> list[ScoredRecording]:
+    """Score each collision recording and match its alarms (threshold, CF, grace) to its labelled events."""
+    out = []
+    for rec in recordings:
+        prob = scorer(rec)
+        alarms = _alarms(prob, rec, threshold, cf_ms)
+        events = event_outcome(alarms, rec.collision, rec.segment_start, _samples(grace_ms, rec.header.rate_hz), 0)
+        out.append(ScoredRecording(rec, prob, alarms, events))
+    return out
+
+
 def source_evidence(recordings: list[Recording], scorer: Scorer, threshold: float, cf_ms: float,
                     grace_ms: float) -> tuple[list[float], list[Trace], int, int]:
     """Score held-out collisions; return (delays ms, traces of a few collisions, events, missed)."""
     delays: list[float] = []
     candidates: list[tuple[int, float | None]] = []
-    scored = []
-    for r, rec in enumerate(recordings):
-        prob = scorer(rec)
-        alarms = _alarms(prob, rec, threshold, cf_ms)
-        out = event_outcome(alarms, rec.collision, rec.segment_start,
-                            _samples(grace_ms, rec.header.rate_hz), 0)
-        scored.append((rec, prob, alarms, out))
-        for e, first in enumerate(out.first_alarm):
-            delay = None if first < 0 else float(max(first - out.events.start[e], 0) * 1e3 / rec.header.rate_hz)
+    scored = scored_events(recordings, scorer, threshold, cf_ms, grace_ms)
+    for r, part in enumerate(scored):
+        for e, delay in enumerate(part.delays_ms()):
             candidates.append((r * 1_000_000 + e, delay))
             if delay is not None:
                 delays.append(delay)
