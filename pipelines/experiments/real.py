@@ -164,7 +164,8 @@ def recipe_scores(recipe: Recipe, seed: int, train: Sequence[Recording], validat
         return cached[0], cached[1]
     log(f"training {recipe.name} seed {seed} → {folder}")
     options = dict(recipe.options)
-    fit_on: Sequence[Recording] = [r for i, r in enumerate(train) if i not in set(left_out)]
+    skip = set(left_out)
+    fit_on: Sequence[Recording] = [r for i, r in enumerate(train) if i not in skip]
     if recipe.labels == "response":
         from pipelines.experiments.real_labels import align_labels, fit_residual
 

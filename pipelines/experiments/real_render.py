@@ -61,20 +61,20 @@ def _main_table(result: RealResult) -> list[str]:
     lines = ["| detector | operating point | missed / events | DD median ms | DD p95 ms | FPn/h | "
              "missed, CF 30 ms | DD median, CF | FPn/h, CF | ROC-AUC |",
              "|---|---|---|---|---|---|---|---|---|---|"]
-    points: tuple[tuple[str, Pick, Pick], ...] = (
-        ("own threshold", lambda s: s.shipped, lambda s: s.shipped_cf),
-        (f"calibrated on train, ≤ {result.fp_budget_per_h:g}/h", lambda s: s.calibrated,
-         lambda s: s.calibrated_cf),
-        (f"matched on validation, {result.fp_budget_per_h:g}/h", lambda s: s.matched, lambda s: s.matched_cf),
-        ("matched on validation, 100/h", lambda s: s.matched_wide, lambda s: s.matched_wide_cf))
     for name, role in MAIN_ROWS:
         recipe = _find(result, name)
         if recipe is None:
             continue
         figs = recipe.figures()
+        calibrated_on = ("train" if recipe.calibration_log is None else
+                         f"held-out {recipe.calibration_log.split('.')[0]}")
+        points: tuple[tuple[str, Pick, Pick], ...] = (
+            ("own threshold", lambda s: s.shipped, lambda s: s.shipped_cf),
+            (f"calibrated on {calibrated_on}, ≤ {result.fp_budget_per_h:g}/h", lambda s: s.calibrated,
+             lambda s: s.calibrated_cf),
+            (f"matched on validation, {result.fp_budget_per_h:g}/h", lambda s: s.matched, lambda s: s.matched_cf),
+            ("matched on validation, 100/h", lambda s: s.matched_wide, lambda s: s.matched_wide_cf))
         for label, plain, cf in points:
-            if recipe.calibration_log is not None and label.startswith("calibrated on train"):
-                label = f"calibrated on held-out {recipe.calibration_log.split('.')[0]}, ≤ {result.fp_budget_per_h:g}/h"
             a = [plain(s) for s in figs]
             cells = _cells(a)
             with_cf = _cf_cells([cf(s) for s in figs])

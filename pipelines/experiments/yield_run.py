@@ -179,12 +179,7 @@ def cached(spec: FinetuneJobSpec, unit: YieldUnit) -> UnitResult | None:
     if not path.is_file():
         return None
     result = UnitResult.model_validate_json(path.read_text(encoding="utf-8"))
-    if result.spec_sha256 != spec_digest(spec, unit):
-        return None
-    if not result.delay_classes and result.error is None and result.threshold is not None:
-        result = result.model_copy(update={"delay_classes": delay_classes(spec, result.threshold)})
-        write_json_atomic(path, result.model_dump(mode="json"))  # a result saved before delays were kept
-    return result
+    return result if result.spec_sha256 == spec_digest(spec, unit) else None
 
 
 def run_recipe(units: Sequence[YieldUnit], recipe: Recipe, baseline: Path, source: Sequence[Path], work: Path,
