@@ -12,8 +12,9 @@ resampled to the real arm's 100 Hz) and the new unit is the real arm. Per seed:
 - ``real``: an MNN trained the same way on the real collisions (the real train split);
 
 each scored on the real validation collisions (tool5kg_log7 … 9; pipelines.experiments.sim_to_real_results
-says how). With a second, residual-matched twin fleet (`matched_config`) the direct and fine-tuned
-rows are repeated on it. Models, scores and recordings are cached in the work folder under content
+says how). With a second, residual-matched twin fleet (`matched_config`) and a third, calibrated to
+the real logs' controller, encoder and contacts (`calibrated_config`), the direct and fine-tuned rows
+are repeated on each. Models, scores and recordings are cached in the work folder under content
 hashes; the result is `<out>.json` beside the rendered `<out>` (Markdown).
 """
 
@@ -86,6 +87,7 @@ class SimToRealSettings:
     work: Path
     fleet_config: Path
     matched_config: Path | None = None
+    calibrated_config: Path | None = None
     seeds: tuple[int, ...] = (1, 2, 3)
     baseline_epochs: int | None = None
     finetune_epochs: int = 20
@@ -207,13 +209,14 @@ def _finetune(ctx: _Context, baseline: Path, collisions: Sequence[Path], seed: i
     return folder
 
 
-def _twin_rows(ctx: _Context, sources: list[TwinSource], tag: str, seed: int, input_version: str = "ver4",
+def _twin_rows(ctx: _Context, sources: list[TwinSource], variant: _Variant, seed: int,
                oracle: bool = False) -> list[Row]:
     """Return the direct and fine-tuned rows of one twin fleet, input version and seed (and the diagnostic)."""
     train = [t.path for t in sources if t.split == "train"]
     collisions = [t.path for t in sources if t.split == "train" and t.scenario == COLLISION]
     test = [(f"{t.path.stem}", read_recording(t.path)) for t in sources if t.split == "test"]
-    baseline = _train(ctx, "twin-baseline" + ("-matched" if "matched" in tag else ""), train, seed, input_version)
+    tag = variant.tag
+    baseline = _train(ctx, "twin-baseline" + variant.slug, train, seed, variant.input_version)
     tuned = _finetune(ctx, baseline, collisions, seed)
     rows = []
     for label, recipe, folder in ((f"direct transfer of the twin baseline{tag}", "direct", baseline),
@@ -277,6 +280,7 @@ def _provenance(ctx: _Context, sources: list[TwinSource], started: float) -> Sim
                 "collision_ratio": s.collision_ratio, "threshold": 0.99, "onset_tolerance_ms": 200.0,
                 "cf_ms": 30.0, "grace_ms": 50.0, "budget_per_hour": s.budget_per_hour,
                 "matched_config": None if s.matched_config is None else str(s.matched_config),
+                "calibrated_config": None if s.calibrated_config is None else str(s.calibrated_config),
                 "diagnostic_inputs": ",".join(s.diagnostic_inputs) or None}
     return SimToRealProvenance(
         command=s.command, commit=git_commit(), wall_s=round(time.perf_counter() - started, 1),
@@ -313,12 +317,25 @@ def rerender(out: Path) -> Path:
     return Path(out)
 
 
-def _variants(settings: SimToRealSettings) -> list[tuple[str, Path, str]]:
-    """Return (row tag, twin fleet, input version) of every twin baseline family, the product's first."""
-    out = [("", settings.fleet_config, "ver4")]
+@dataclass(frozen=True)
+class _Variant:
+    """One twin baseline family: row-label suffix, model-name suffix, twin fleet, input version."""
+
+    tag: str
+    slug: str
+    fleet: Path
+    input_version: str = "ver4"
+
+
+def _variants(settings: SimToRealSettings) -> list[_Variant]:
+    """Return every twin baseline family, the product's first."""
+    out = [_Variant("", "", settings.fleet_config)]
     if settings.matched_config is not None:
-        out.append((" (twin residual matched)", settings.matched_config, "ver4"))
-    out += [(f" ({iv}: no tracking-error input)", settings.fleet_config, iv) for iv in settings.diagnostic_inputs]
+        out.append(_Variant(" (twin residual matched)", "-matched", settings.matched_config))
+    if settings.calibrated_config is not None:
+        out.append(_Variant(" (twin calibrated to the real logs)", "-calibrated", settings.calibrated_config))
+    out += [_Variant(f" ({iv}: no tracking-error input)", "", settings.fleet_config, iv)
+            for iv in settings.diagnostic_inputs]
     return out
 
 
@@ -334,12 +351,13 @@ def run_sim_to_real(settings: SimToRealSettings, log: Log = lambda _: None) -> t
     residual: list[ResidualRow] = []
     matched: list[ResidualRow] = []
     fleets: dict[Path, list[TwinSource]] = {}
-    for tag, path, iv in _variants(settings):
+    for variant in _variants(settings):
+        tag, path = variant.tag, variant.fleet
         if path not in fleets:
             fleets[path] = twin_sources(load_fleet_config(path), settings.work / "twin", settings.workers, log)
             (matched if tag else residual).extend(_residuals(ctx, fleets[path], tag))
         for seed in settings.seeds:
-            rows += _twin_rows(ctx, fleets[path], tag, seed, iv, oracle=not tag)
+            rows += _twin_rows(ctx, fleets[path], variant, seed, oracle=not tag)
         if not tag:
             rows += [_real_row(ctx, seed) for seed in settings.seeds]
     first = fleets[settings.fleet_config]

@@ -91,6 +91,10 @@ class ControllerSection(_Section):
     kp_nm_rad: Joint6
     kd_nms_rad: Joint6
     velocity_cutoff_hz: float = Field(200.0, gt=0, description="first-order filter on the encoder difference")
+    reference_lag_s: float = Field(
+        0.0, ge=0, le=0.1,
+        description="the drive tracks the logged reference this much later (s; the real M0609 logs: 5.5 ms)",
+    )
 
 
 class SensorSection(_Section):
@@ -209,9 +213,11 @@ class TwinConfig(_Section):
     def sha256(self) -> str:
         """Return the hex sha256 of the canonical JSON of this config (recorded in headers).
 
-        A config without defects or disturbance hashes as it did before either existed.
+        A config without defects, disturbance or reference lag hashes as it did before any existed.
         """
-        exclude = ({"defects"} if not self.defects else set()) | (set() if self.disturbance.active else {"disturbance"})
+        exclude: dict[str, Any] = {"defects": True} if not self.defects else {}
+        exclude |= {} if self.disturbance.active else {"disturbance": True}
+        exclude |= {"controller": {"reference_lag_s"}} if self.controller.reference_lag_s == 0 else {}
         payload = self.model_dump(mode="json", exclude=exclude or None)
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
 

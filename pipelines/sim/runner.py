@@ -26,6 +26,7 @@ from pipelines.sim.controller import (
     CONTROLLER_ROWS,
     Controller,
     feedforward_torque,
+    lagged_reference,
     make_controller,
     pd_command,
 )
@@ -276,8 +277,10 @@ def simulate(config: TwinConfig, session: Session, progress: ProgressCallback | 
         np.random.default_rng(session.warmth_seed(config.robot.name)),
     )
     inputs = np.empty((n, N_JOINTS, 5))
-    inputs[:, :, 0] = feedforward_torque(nominal, traj.q, traj.dq, traj.ddq)
-    inputs[:, :, 1], inputs[:, :, 2] = traj.q, traj.dq
+    lag = config.controller.reference_lag_s
+    q_ref, dq_ref, ddq_ref = (lagged_reference(x, lag, dt) for x in (traj.q, traj.dq, traj.ddq))
+    inputs[:, :, 0] = feedforward_torque(nominal, q_ref, dq_ref, ddq_ref)
+    inputs[:, :, 1], inputs[:, :, 2] = q_ref, dq_ref
     inputs[:, :, 3] = config.sensors.current_loop_noise_a * noise_rng.standard_normal((n, N_JOINTS))
     inputs[:, :, 4] = disturbance_torque(config.disturbance, session.disturbance_entropy(config.robot.name), n, dt)
     start_warmth = float(warm_rng.uniform(*config.friction.start_warmth))

@@ -16,8 +16,10 @@ from pipelines.sim.runner import Session, simulate
 def test_off_by_default_and_the_config_hash_is_what_it_was():
     config = twin_config("ur5")
     assert not config.disturbance.active
-    before = config.model_dump(mode="json", exclude={"defects", "disturbance"})
+    before = config.model_dump(mode="json", exclude={"defects": True, "disturbance": True,
+                                                     "controller": {"reference_lag_s"}})
     assert config.sha256() == hashlib.sha256(json.dumps(before, sort_keys=True).encode()).hexdigest()
+    assert config.sha256() == "bc9c63fce132acf5b0ab3cb0b1bd8444dd3926a8e7c7346c11997935c5908358"
     on = config.with_overrides({"disturbance": {"std_nm": [0, 5, 0, 0, 0, 0]}})
     assert on.sha256() != config.sha256()
     assert np.array_equal(disturbance_torque(config.disturbance, 1, 100, 1e-3), np.zeros((100, 6)))
