@@ -149,12 +149,12 @@ def transfer(
 
 def sim_to_real_command_line(seeds: list[int], out: Path, fleet_config: Path, matched_config: Path | None,
                              baseline_epochs: int | None, finetune_epochs: int, collision_ratio: float,
-                             diagnostic_inputs: Sequence[str] = (), calibrated_config: Path | None = None) -> str:
+                             diagnostic_inputs: Sequence[str] = (), calibrated_configs: Sequence[Path] = ()) -> str:
     """Return the canonical `fleet experiment sim-to-real` command line (recorded in its page)."""
     words = ["fleet experiment sim-to-real", *(f"--seeds {s}" for s in seeds), f"--out {out}"]
     words += [f"--fleet-config {fleet_config}"] if fleet_config != SIM_TO_REAL_FLEET else []
     words += [f"--matched-config {matched_config}"] if matched_config else []
-    words += [f"--calibrated-config {calibrated_config}"] if calibrated_config else []
+    words += [f"--calibrated-config {path}" for path in calibrated_configs]
     words += [f"--baseline-epochs {baseline_epochs}"] if baseline_epochs is not None else []
     words += [f"--finetune-epochs {finetune_epochs}"] if finetune_epochs != 20 else []
     words += [f"--collision-ratio {collision_ratio:g}"] if collision_ratio != 0.025 else []
@@ -175,9 +175,9 @@ def sim_to_real(
     fleet_config: Path = typer.Option(SIM_TO_REAL_FLEET, "--fleet-config", help="twin source fleet (TOML)"),
     matched_config: Path | None = typer.Option(None, "--matched-config",
                                                help="a second twin fleet (e.g. residual-matched) for extra rows"),
-    calibrated_config: Path | None = typer.Option(
-        None, "--calibrated-config",
-        help="a twin fleet calibrated to the real logs (controller, encoder, contacts) for extra rows"),
+    calibrated_config: list[Path] = typer.Option(
+        [], "--calibrated-config",
+        help="a twin fleet calibrated to the real logs (controller, encoder, contacts) for extra rows (repeat)"),
     baseline_epochs: int | None = typer.Option(None, "--baseline-epochs",
                                                help="epochs of the baselines and the real model (default: 40)"),
     finetune_epochs: int = typer.Option(20, "--finetune-epochs", help="fine-tuning epochs (the job's default)"),
@@ -203,7 +203,7 @@ def sim_to_real(
     command = sim_to_real_command_line(seeds, out, fleet_config, matched_config, baseline_epochs, finetune_epochs,
                                        collision_ratio, diagnostic_input, calibrated_config)
     settings = SimToRealSettings(shared=shared or shared_folder(), out=out, work=work, fleet_config=fleet_config,
-                                 matched_config=matched_config, calibrated_config=calibrated_config,
+                                 matched_config=matched_config, calibrated_configs=tuple(calibrated_config),
                                  seeds=tuple(seeds), baseline_epochs=baseline_epochs,
                                  finetune_epochs=finetune_epochs, collision_ratio=collision_ratio, threads=threads,
                                  workers=workers, command=command, diagnostic_inputs=tuple(diagnostic_input))

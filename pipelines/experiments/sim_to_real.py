@@ -12,10 +12,10 @@ resampled to the real arm's 100 Hz) and the new unit is the real arm. Per seed:
 - ``real``: an MNN trained the same way on the real collisions (the real train split);
 
 each scored on the real validation collisions (tool5kg_log7 … 9; pipelines.experiments.sim_to_real_results
-says how). With a second, residual-matched twin fleet (`matched_config`) and a third, calibrated to
-the real logs' controller, encoder and contacts (`calibrated_config`), the direct and fine-tuned rows
-are repeated on each. Models, scores and recordings are cached in the work folder under content
-hashes; the result is `<out>.json` beside the rendered `<out>` (Markdown).
+says how). With a residual-matched twin fleet (`matched_config`) and twin fleets calibrated to the
+real logs' controller, encoder or contacts (`calibrated_configs`, each named by its TOML's `label`),
+the direct and fine-tuned rows are repeated on each. Models, scores and recordings are cached in the
+work folder under content hashes; the result is `<out>.json` beside the rendered `<out>` (Markdown).
 """
 
 from __future__ import annotations
@@ -87,7 +87,8 @@ class SimToRealSettings:
     work: Path
     fleet_config: Path
     matched_config: Path | None = None
-    calibrated_config: Path | None = None
+    #: Twin fleets calibrated to the real logs (all or some of controller, encoder, contacts), one row family each.
+    calibrated_configs: tuple[Path, ...] = ()
     seeds: tuple[int, ...] = (1, 2, 3)
     baseline_epochs: int | None = None
     finetune_epochs: int = 20
@@ -280,7 +281,7 @@ def _provenance(ctx: _Context, sources: list[TwinSource], started: float) -> Sim
                 "collision_ratio": s.collision_ratio, "threshold": 0.99, "onset_tolerance_ms": 200.0,
                 "cf_ms": 30.0, "grace_ms": 50.0, "budget_per_hour": s.budget_per_hour,
                 "matched_config": None if s.matched_config is None else str(s.matched_config),
-                "calibrated_config": None if s.calibrated_config is None else str(s.calibrated_config),
+                "calibrated_configs": ",".join(map(str, s.calibrated_configs)) or None,
                 "diagnostic_inputs": ",".join(s.diagnostic_inputs) or None}
     return SimToRealProvenance(
         command=s.command, commit=git_commit(), wall_s=round(time.perf_counter() - started, 1),
@@ -332,8 +333,9 @@ def _variants(settings: SimToRealSettings) -> list[_Variant]:
     out = [_Variant("", "", settings.fleet_config)]
     if settings.matched_config is not None:
         out.append(_Variant(" (twin residual matched)", "-matched", settings.matched_config))
-    if settings.calibrated_config is not None:
-        out.append(_Variant(" (twin calibrated to the real logs)", "-calibrated", settings.calibrated_config))
+    for path in settings.calibrated_configs:
+        label = load_fleet_config(path).label or "calibrated to the real logs"
+        out.append(_Variant(f" (twin {label})", f"-{Path(path).stem.removeprefix('sim_to_real_')}", path))
     out += [_Variant(f" ({iv}: no tracking-error input)", "", settings.fleet_config, iv)
             for iv in settings.diagnostic_inputs]
     return out

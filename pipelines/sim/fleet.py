@@ -69,6 +69,8 @@ class FleetConfig(_Strict):
     units: list[FleetUnit] = Field(min_length=1)
     sessions: list[FleetSessions] = Field(min_length=1)
     twin: dict[str, Any] = Field(default_factory=dict, description="overrides of the robot's twin preset")
+    label: str | None = Field(None, min_length=1, exclude=True,
+                              description="what this fleet is, as experiment tables name it (not part of its content)")
 
     @model_validator(mode="after")
     def _consistent(self) -> FleetConfig:

@@ -122,22 +122,30 @@ minutes = 0.5
 def test_the_command_on_a_tiny_twin_renders_the_table(shared_dir, work, real_train, tmp_path):
     fleet = tmp_path / "tiny.toml"
     fleet.write_text(textwrap.dedent(TINY_FLEET))
+    calibrated = tmp_path / "tiny_calibrated.toml"
+    calibrated.write_text(textwrap.dedent(TINY_FLEET).replace("robot =", 'label = "with a lag"\nrobot =', 1).replace(
+        "[[units]]", "[twin.controller]\nreference_lag_s = 0.005\n\n[[units]]", 1))
     out = tmp_path / "page" / "transfer.md"
     out.parent.mkdir()
     (out.parent / "transfer.notes.md").write_text("## Notes\n\nhand-written findings\n")
     env = dict(os.environ, PYTHONPATH=str(REPO), FLEET_SHARED=str(shared_dir))
     cmd = [sys.executable, "-m", "fleet.cli", "experiment", "sim-to-real", "--seeds", "4", "--out", str(out),
-           "--work", str(work), "--fleet-config", str(fleet), "--baseline-epochs", "1",
-           "--finetune-epochs", "1"]
+           "--work", str(work), "--fleet-config", str(fleet), "--calibrated-config", str(calibrated),
+           "--baseline-epochs", "1", "--finetune-epochs", "1"]
     done = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=240)
     assert done.returncode == 0, done.stdout + done.stderr
     page = out.read_text()
     result = json.loads(out.with_suffix(".json").read_text())
-    assert [r["recipe"] for r in result["rows"]] == ["direct", "finetuned", "finetuned-real-collisions", "real"]
+    tag = " (twin with a lag)"
+    assert [r["recipe"] for r in result["rows"]] == ["direct", "finetuned", "finetuned-real-collisions", "real",
+                                                     f"direct{tag}", f"finetuned{tag}"]
+    assert f"| direct transfer of the twin baseline{tag} | 4 | " in page
+    assert f"| twin M0609-TINY-1{tag} |" in page
     assert all(r["real"]["events"] == 277 and r["seed"] == 4 for r in result["rows"])
     assert "| direct transfer of the twin baseline | 4 | " in page
     assert "onset tolerance 200 ms" in page and "hand-written findings" in page
     assert "--seeds 4" in result["provenance"]["command"]
+    assert f"--calibrated-config {calibrated}" in result["provenance"]["command"]
     assert set(result["provenance"]["real_files"]) >= {"tool5kg_log7.csv.gz", "joint_free_log3.csv.gz"}
     (out.parent / "transfer.notes.md").unlink()
     again = subprocess.run([*cmd, "--render-only"], cwd=REPO, env=env, capture_output=True, text=True, timeout=60)

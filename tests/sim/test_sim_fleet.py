@@ -13,6 +13,7 @@ from pipelines.sim import SimConfigError, simulate
 from pipelines.sim.fleet import load_fleet_config, plan_fleet, read_manifest, run_fleet
 
 REPO = Path(__file__).resolve().parents[2]
+FLEETS = REPO / "pipelines/sim/fleets"
 TINY = """
 fleet_seed = 3
 robot = "ur5"
@@ -135,3 +136,24 @@ def test_a_session_program_gives_every_unit_the_same_moves(tmp_path: Path) -> No
     first, second = (simulate(config.twin_config(), j.session) for j in jobs)
     np.testing.assert_array_equal(first.q_d, second.q_d)
     assert not np.array_equal(first.tau_mob, second.tau_mob)
+
+
+def test_a_label_names_a_fleet_without_changing_its_content() -> None:
+    plain = load_fleet_config(FLEETS / "sim_to_real_matched.toml")
+    calibrated = load_fleet_config(FLEETS / "sim_to_real_calibrated.toml")
+    assert plain.label is None and calibrated.label == "calibrated to the real logs"
+    relabelled = calibrated.model_copy(update={"label": "another name"})
+    assert relabelled.model_dump(mode="json") == calibrated.model_dump(mode="json")  # manifests compare this
+    assert "label" not in calibrated.model_dump(mode="json")
+
+
+def test_the_calibrated_sim_to_real_twins_differ_from_the_default_only_where_they_say() -> None:
+    default = load_fleet_config(FLEETS / "sim_to_real_matched.toml").twin_config()
+    full = load_fleet_config(FLEETS / "sim_to_real_calibrated.toml").twin_config()
+    controller = load_fleet_config(FLEETS / "sim_to_real_controller.toml").twin_config()
+    contacts = load_fleet_config(FLEETS / "sim_to_real_contacts.toml").twin_config()
+    assert full.controller.reference_lag_s == controller.controller.reference_lag_s == 0.005
+    assert controller.collisions == default.collisions and contacts.controller == default.controller
+    assert contacts.sensors == default.sensors and controller.sensors == full.sensors
+    assert contacts.collisions == full.collisions and full.disturbance == default.disturbance
+    assert len({c.sha256() for c in (default, full, controller, contacts)}) == 4
