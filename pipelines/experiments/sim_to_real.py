@@ -43,9 +43,11 @@ from pipelines.experiments.sim_to_real_data import (
     MIN_FREE_S,
     TwinSource,
     collision_contrast,
+    contact_events,
     fitted_residual_std,
     free_motion_parts,
     real_free_motion,
+    reference_lag,
     twin_sources,
     velocity_error_contrast,
 )
@@ -148,9 +150,11 @@ class _Context:
         real_cache = settings.work / "real"
         self.train = import_split(settings.shared, "train", real_cache)
         self.validation = import_split(settings.shared, "validation", real_cache)
+        #: The no-payload sample: only for the residual and drive tables (the twin's M0609 preset was set on it).
+        self.sample = import_split(settings.shared, "sample", real_cache)
         self.train_paths = [real_cache / _cache_name(lg, Path(DEFAULT_MAP))
                             for lg in real_logs(settings.shared, "train")]
-        self.real_files = {lg.path.name: lg.sha256 for split in ("train", "validation")
+        self.real_files = {lg.path.name: lg.sha256 for split in ("train", "validation", "sample")
                            for lg in real_logs(settings.shared, split)}  # type: ignore[arg-type]
         self.upload = real_free_motion(self.train)
         self.val_named = [(f"{r.header.session}-{self.real_files[f'{r.header.session}.csv.gz'][:16]}", r)
@@ -250,13 +254,22 @@ def _rounded(values: Sequence[float] | None, digits: int) -> list[float] | None:
     return None if values is None else [round(x, digits) for x in values]
 
 
-def _residual_row(name: str, free: Sequence[Recording], labelled: Sequence[Recording]) -> ResidualRow:
+def _residual_row(name: str, free: Sequence[Recording], labelled: Sequence[Recording],
+                  whole: Sequence[Recording]) -> ResidualRow:
+    """The residual, drive and contact figures of one recording group (`whole`: every recording, once)."""
     contrast = collision_contrast(labelled) if labelled else (None, None)
     velocity = velocity_error_contrast(labelled) if labelled else (None, None)
+    drive, events = reference_lag(whole), contact_events(labelled)
     return ResidualRow(name=name, minutes=round(sum(r.duration_s for r in free) / 60, 2),
                        std_nm=[round(x, 3) for x in fitted_residual_std(free)],
                        p95_collision_nm=_rounded(contrast[0], 2), p95_free_nm=_rounded(contrast[1], 2),
-                       p95_dq_err_collision=_rounded(velocity[0], 5), p95_dq_err_free=_rounded(velocity[1], 5))
+                       p95_dq_err_collision=_rounded(velocity[0], 5), p95_dq_err_free=_rounded(velocity[1], 5),
+                       lag_ms=_rounded([x * 1e3 for x in drive.lag_s], 2),
+                       p95_q_err_collision=_rounded(drive.p95_collision_rad, 7),
+                       p95_q_err_free=_rounded(drive.p95_free_rad, 7),
+                       events_per_minute=None if events is None else round(events.per_minute, 2),
+                       event_median_s=None if events is None else round(events.median_s, 3),
+                       event_peak_median_nm=None if events is None else _rounded(events.peak_median_nm, 2))
 
 
 def _residuals(ctx: _Context, sources: list[TwinSource], tag: str) -> list[ResidualRow]:
@@ -264,13 +277,14 @@ def _residuals(ctx: _Context, sources: list[TwinSource], tag: str) -> list[Resid
     rows = []
     for serial in sorted({t.serial for t in sources}):
         mine = [t for t in sources if t.serial == serial and t.split == "train"]
-        rows.append(_residual_row(f"twin {serial}{tag}", [read_recording(t.path) for t in mine if t.scenario == FREE],
-                                  [read_recording(t.path) for t in mine if t.scenario == COLLISION]))
+        free = [read_recording(t.path) for t in mine if t.scenario == FREE]
+        labelled = [read_recording(t.path) for t in mine if t.scenario == COLLISION]
+        rows.append(_residual_row(f"twin {serial}{tag}", free, labelled, free + labelled))
     if tag:
         return rows
-    for rec in ctx.train:
+    for rec, what in [(r, "") for r in ctx.train] + [(r, " (sample, no tool)") for r in ctx.sample]:
         labelled = [rec] if rec.collision.any() else []
-        rows.append(_residual_row(f"real {rec.header.session}", free_motion_parts(rec), labelled))
+        rows.append(_residual_row(f"real {rec.header.session}{what}", free_motion_parts(rec), labelled, [rec]))
     return rows
 
 

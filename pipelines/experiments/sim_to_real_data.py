@@ -13,6 +13,11 @@
 - **The free-motion residual** (`fitted_residual_std`): per joint, the std of τ_MOB after a
   least-squares Coulomb + viscous fit (tanh(q̇/0.02), q̇, 1) over free samples, per recording: the
   computation of ../shared/tools/twin_vs_real.py, so the figures compare with DESIGN §4.
+- **The drive** (`reference_lag`): per joint, the delay by which the arm follows its logged
+  reference (least squares of q_d − q on q̇_d over free motion) and what is left of q_d − q after
+  it, in collisions and in free motion: how far a contact pushes the arm off its path.
+- **The contacts** (`contact_events`): labelled runs per minute, their median length, and per joint
+  the median over events of the largest |τ_MOB − friction fit| from onset to 0.2 s after the end.
 """
 
 from __future__ import annotations
@@ -30,8 +35,9 @@ from pipelines.experiments.datasets import _is_cached, _run_jobs, cache_path
 from pipelines.sim.fleet import FleetConfig, plan_fleet
 from pipelines.sim.runner import nominal_model
 
-__all__ = ["FREE_AFTER_S", "FREE_BEFORE_S", "MIN_FREE_S", "TwinSource", "fitted_residual_std", "free_motion_mask",
-           "free_motion_parts", "real_free_motion", "twin_sources"]
+__all__ = ["FREE_AFTER_S", "FREE_BEFORE_S", "MIN_FREE_S", "ContactEvents", "DriveLag", "TwinSource", "contact_events",
+           "fitted_residual_std", "free_motion_mask", "free_motion_parts", "real_free_motion", "reference_lag",
+           "twin_sources"]
 
 FREE_BEFORE_S = 0.2
 FREE_AFTER_S = 0.5
@@ -168,3 +174,57 @@ def fitted_residual_std(recordings: Sequence[Recording]) -> list[float]:
         coef = np.linalg.lstsq(a, r[:, j], rcond=None)[0]
         out.append(float((r[:, j] - a @ coef).std()))
     return out
+
+
+@dataclass(frozen=True)
+class DriveLag:
+    """Per joint: the arm's delay behind its logged reference (s), p95 |q_d − q − fit| (rad) in and out of contact."""
+
+    lag_s: list[float]
+    p95_collision_rad: list[float] | None
+    p95_free_rad: list[float]
+
+
+def reference_lag(recordings: Sequence[Recording]) -> DriveLag:
+    """Fit q_d − q = lag · q̇_d + c per joint over free motion (margins clear of every label); return the figures."""
+    error = np.concatenate([(r.q_d - r.q).astype(float) for r in recordings])
+    dq_d = np.concatenate([r.dq_d.astype(float) for r in recordings])
+    label = np.concatenate([np.asarray(r.collision, dtype=bool) for r in recordings])
+    free = np.concatenate([free_motion_mask(r.collision, r.header.rate_hz) for r in recordings])
+    if not free.any():
+        raise ValueError("no free-motion sample to fit the reference lag on")
+    lags, left = [], np.empty_like(error)
+    for j in range(error.shape[1]):
+        a = np.c_[dq_d[:, j], np.ones(len(dq_d))]
+        coef = np.linalg.lstsq(a[free], error[free, j], rcond=None)[0]
+        lags.append(float(coef[0]))
+        left[:, j] = np.abs(error[:, j] - a @ coef)
+    collision = [float(x) for x in np.percentile(left[label], 95, axis=0)] if label.any() else None
+    return DriveLag(lags, collision, [float(x) for x in np.percentile(left[free], 95, axis=0)])
+
+
+@dataclass(frozen=True)
+class ContactEvents:
+    """Labelled runs per minute, their median length (s), and per joint the median per-event peak residual (Nm)."""
+
+    per_minute: float
+    median_s: float
+    peak_median_nm: list[float]
+
+
+def contact_events(recordings: Sequence[Recording], after_s: float = 0.2) -> ContactEvents | None:
+    """Return the contact statistics of labelled recordings (None when none holds a label)."""
+    peaks, lengths, minutes = [], [], 0.0
+    for rec in recordings:
+        errors, label = _fit_errors([rec])
+        rate = rec.header.rate_hz
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], label.astype(np.int8), [0]])))
+        tail = int(round(after_s * rate))
+        for a, b in zip(edges[::2], edges[1::2], strict=True):
+            peaks.append(np.abs(errors[a:min(b + tail, len(errors))]).max(axis=0))
+            lengths.append((b - a) / rate)
+        minutes += rec.duration_s / 60.0
+    if not peaks:
+        return None
+    return ContactEvents(len(peaks) / minutes, float(np.median(lengths)),
+                         [float(x) for x in np.median(np.array(peaks), axis=0)])

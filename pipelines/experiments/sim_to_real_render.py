@@ -119,6 +119,28 @@ def _residual_table(rows: Sequence[ResidualRow]) -> list[str]:
     return out
 
 
+def _pair(collision: list[float] | None, free: list[float] | None, j: int, scale: float, digits: int) -> str:
+    if free is None:
+        return "–"
+    left = "–" if collision is None else f"{collision[j] * scale:.{digits}f}"
+    return f"{left} / {free[j] * scale:.{digits}f}"
+
+
+def _drive_table(rows: Sequence[ResidualRow]) -> list[str]:
+    out = ["| recordings | lag ms j1 | j2 | j3 | q err after the lag, p95 coll / free mrad j1 | j2 | j3 "
+           "| events / min | event s, median | per-event peak, median Nm j1 | j2 | j3 |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        if r.lag_ms is None:
+            continue
+        events = ["–"] * 5 if r.event_peak_median_nm is None else [
+            f"{r.events_per_minute:.1f}", f"{r.event_median_s:.2f}", *(f"{x:.1f}" for x in r.event_peak_median_nm[:3])]
+        out.append("| " + " | ".join([r.name, *(f"{x:.1f}" for x in r.lag_ms[:3]),
+                                      *(_pair(r.p95_q_err_collision, r.p95_q_err_free, j, 1e3, 2) for j in range(3)),
+                                      *events]) + " |")
+    return out
+
+
 def _provenance(result: SimToRealResult) -> list[str]:
     p = result.provenance
     out = ["## How these numbers were made", "", f"- command: `{p.command}`", f"- commit: `{p.commit}`, "
@@ -157,6 +179,15 @@ def render_sim_to_real(result: SimToRealResult, notes: str = "") -> str:
               "recordings; last, the p95 velocity tracking error |q̇_d − q̇| (mrad/s) in collisions vs label 0: "
               "what the Ver 4 input's tracking-error features see of a contact.", ""]
     lines += _residual_table(result.residual + result.matched_residual)
+    drive = _drive_table(result.residual + result.matched_residual)
+    if len(drive) > 2:
+        lines += ["", "## The drive and the contacts: twin sources vs the real arm", "",
+                  "Per joint, the delay by which the arm follows its logged reference (least squares of q_d − q on "
+                  "q̇_d over free motion, clear of every label by 0.2 s before and 0.5 s after) and the p95 of "
+                  "what is left of q_d − q after it, in collisions and in that free motion: how far a contact "
+                  "pushes the arm off its path. Then the labelled runs per minute of the collision recordings, "
+                  "their median length, and per joint the median over events of the largest |τ_MOB − friction "
+                  "fit| from onset to 0.2 s after the end.", "", *drive]
     lines += ["", *(_provenance(result))]
     if notes.strip():
         lines += ["", notes.strip()]

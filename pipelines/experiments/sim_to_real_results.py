@@ -79,6 +79,12 @@ class ResidualRow(_Model):
     p95_free_nm: list[float] | None = Field(None, description="the same in free motion (label 0)")
     p95_dq_err_collision: list[float] | None = Field(None, description="p95 |q̇_d − q̇| in collisions, rad/s")
     p95_dq_err_free: list[float] | None = Field(None, description="the same in free motion (label 0), rad/s")
+    lag_ms: list[float] | None = Field(None, description="the arm's delay behind its logged reference, per joint")
+    p95_q_err_collision: list[float] | None = Field(None, description="p95 |q_d − q − lag fit| in collisions, rad")
+    p95_q_err_free: list[float] | None = Field(None, description="the same in free motion (margins clear), rad")
+    events_per_minute: float | None = None
+    event_median_s: float | None = None
+    event_peak_median_nm: list[float] | None = Field(None, description="median per-event peak |τ_MOB − fit|, per joint")
 
 
 class SimToRealProvenance(_Model):

@@ -16,7 +16,13 @@ from hypothesis import strategies as st
 
 from pipelines.data.recording import SIGNALS, Recording, RecordingHeader
 from pipelines.experiments.real_logs import import_split
-from pipelines.experiments.sim_to_real_data import free_motion_mask, free_motion_parts, real_free_motion
+from pipelines.experiments.sim_to_real_data import (
+    contact_events,
+    free_motion_mask,
+    free_motion_parts,
+    real_free_motion,
+    reference_lag,
+)
 from pipelines.experiments.sim_to_real_results import evaluate_real
 
 REPO = Path(__file__).resolve().parents[2]
@@ -30,6 +36,44 @@ def _recording(label: np.ndarray, rate_hz: float = 100.0, scores: bool = False) 
     start = np.zeros(n, bool)
     start[0] = True
     return Recording(header, np.arange(n) / rate_hz, signals, np.asarray(label, bool), start)
+
+
+def _lagging_arm(lag_s: float, push_at: slice, push_rad: float, push_nm: float) -> Recording:
+    """A 100 Hz recording whose arm follows a sine reference lag_s late and is pushed off it during `push_at`."""
+    t = np.arange(3000) / 100.0
+    label = np.zeros(len(t), bool)
+    label[push_at] = True
+    rec = _recording(label)
+    q_d = np.sin(np.outer(t, [0.7, 1.1, 1.3, 0.5, 0.9, 1.7]))
+    dq_d = np.cos(np.outer(t, [0.7, 1.1, 1.3, 0.5, 0.9, 1.7])) * [0.7, 1.1, 1.3, 0.5, 0.9, 1.7]
+    rec.signals["q_d"][:], rec.signals["dq_d"][:] = q_d, dq_d
+    q = q_d - lag_s * dq_d
+    q[push_at] -= push_rad
+    rec.signals["q"][:] = q
+    rec.signals["dq"][:] = dq_d
+    rec.signals["tau_mob"][push_at] = push_nm
+    return rec
+
+
+def test_the_drive_lag_and_the_push_left_over_are_measured():
+    rec = _lagging_arm(0.0055, slice(1000, 1050), 4e-4, 30.0)
+    drive = reference_lag([rec])
+    assert drive.lag_s == pytest.approx([0.0055] * 6, abs=2e-5)
+    assert drive.p95_collision_rad == pytest.approx([4e-4] * 6, rel=0.05)
+    assert max(drive.p95_free_rad) < 2e-5
+    assert reference_lag([_lagging_arm(0.0, slice(0, 0), 0.0, 0.0)]).p95_collision_rad is None
+
+
+def test_contact_events_count_runs_and_take_each_runs_peak():
+    rec = _lagging_arm(0.0, slice(1000, 1050), 0.0, 30.0)
+    rec.collision[2000:2020] = True
+    rec.signals["tau_mob"][2000:2020] = 10.0
+    events = contact_events([rec])
+    assert events is not None
+    assert events.per_minute == pytest.approx(2 / 0.5)
+    assert events.median_s == pytest.approx(0.35)
+    assert events.peak_median_nm[0] == pytest.approx(20.0, rel=0.05)  # median of the 30 and 10 Nm peaks
+    assert contact_events([_lagging_arm(0.0, slice(0, 0), 0.0, 0.0)]) is None
 
 
 @settings(max_examples=60, deadline=None)
