@@ -384,6 +384,15 @@ Written for the M0609 config `{m0609_sha}` and the UR5 config `{ur5_sha}`; re-re
   modelled. Position errors land in the real ranges on joints 1–3 with the M0609 preset's gains
   (chosen for that; the real controller's gains and friction compensation are unknown) and at or a
   little above them on the wrist.
+- **The mean position error matches for the wrong reason.** On the real arm, this sample and the
+  5 kg tool logs alike, q_d − q is a pure 5.4–5.7 ms delay times q̇_d, with about 0.1–0.3 mrad left
+  over in free motion and under 1 mrad under a push: a stiff drive that follows its logged reference
+  late. The preset has no such delay. Its soft PD loop makes the same mean error out of compliance,
+  so under a contact the twin arm yields 5–15× more than the real one, and its tracking errors
+  jump where the real arm's hardly move. `controller.reference_lag_s` (off by default) and stiffer
+  gains reproduce the real drive; `pipelines/sim/fleets/sim_to_real_calibrated.toml` sets them, and
+  docs/real_transfer.md measures both sides and what it changes for transfer to the real arm. The
+  preset itself is unchanged, because every M0609 result on the twin was made with it.
 - **Friction seen in the residual** is centred on the real arm's figures (the median unit was set
   to them) and spread by σ = 0.25 per unit and parameter, so single twin units scatter by tens of
   percent around the real values (M-1 and M-3 happen to draw joint-6 viscous friction about 3σ
