@@ -388,8 +388,9 @@ Written for the M0609 config `{m0609_sha}` and the UR5 config `{ur5_sha}`; re-re
   5 kg tool logs alike, q_d − q is a pure 5.4–5.7 ms delay times q̇_d, with about 0.1–0.3 mrad left
   over in free motion and under 1 mrad under a push: a stiff drive that follows its logged reference
   late. The preset has no such delay. Its soft PD loop makes the same mean error out of compliance,
-  so under a contact the twin arm yields 5–15× more than the real one, and its tracking errors
-  jump where the real arm's hardly move. `controller.reference_lag_s` (off by default) and stiffer
+  so under a contact the twin arm yields far more: 4.8–6.2 mrad (p95, after the fitted delay, in
+  the sim-to-real twin sessions) where the real arm yields 0.2–1.0, and its tracking errors jump
+  where the real arm's hardly move. `controller.reference_lag_s` (off by default) and stiffer
   gains reproduce the real drive; `pipelines/sim/fleets/sim_to_real_calibrated.toml` sets them, and
   docs/real_transfer.md measures both sides and what it changes for transfer to the real arm. The
   preset itself is unchanged, because every M0609 result on the twin was made with it.
