@@ -214,6 +214,16 @@ def _finetune(ctx: _Context, baseline: Path, collisions: Sequence[Path], seed: i
     return folder
 
 
+@dataclass(frozen=True)
+class _Variant:
+    """One twin baseline family: row-label suffix, model-name suffix, twin fleet, input version."""
+
+    tag: str
+    slug: str
+    fleet: Path
+    input_version: str = "ver4"
+
+
 def _twin_rows(ctx: _Context, sources: list[TwinSource], variant: _Variant, seed: int,
                oracle: bool = False) -> list[Row]:
     """Return the direct and fine-tuned rows of one twin fleet, input version and seed (and the diagnostic)."""
@@ -330,16 +340,6 @@ def rerender(out: Path) -> Path:
         raise SimToRealError(f"{js}: not a sim-to-real result ({str(exc).splitlines()[0]})") from None
     write_text_atomic(Path(out), render_sim_to_real(result, _notes(Path(out))))
     return Path(out)
-
-
-@dataclass(frozen=True)
-class _Variant:
-    """One twin baseline family: row-label suffix, model-name suffix, twin fleet, input version."""
-
-    tag: str
-    slug: str
-    fleet: Path
-    input_version: str = "ver4"
 
 
 def _variants(settings: SimToRealSettings) -> list[_Variant]:

@@ -11,7 +11,7 @@ with τ_ff from RNEA on the *nominal* model (URDF + declared tool + rotor inerti
 With `controller.reference_lag_s` = δ > 0 the drive tracks the reference δ late: q_d, q̇_d, q̈_d in
 the law above are the logged reference at t − δ (linear interpolation between samples; the first
 sample before the start), while the recording keeps the reference at t. The real M0609 logs show
-exactly this: in free motion q_d − q is 5.5 ms × q̇_d to within 0.1 mrad.
+exactly this: in free motion q_d − q is 5.4–5.7 ms × q̇_d to within 0.1–0.3 mrad (p95).
 """
 
 from __future__ import annotations
