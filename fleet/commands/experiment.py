@@ -149,7 +149,8 @@ def transfer(
 
 def sim_to_real_command_line(seeds: list[int], out: Path, fleet_config: Path, matched_config: Path | None,
                              baseline_epochs: int | None, finetune_epochs: int, collision_ratio: float,
-                             diagnostic_inputs: Sequence[str] = (), calibrated_configs: Sequence[Path] = ()) -> str:
+                             diagnostic_inputs: Sequence[str] = (), calibrated_configs: Sequence[Path] = (),
+                             diagnostic_configs: Sequence[Path] = ()) -> str:
     """Return the canonical `fleet experiment sim-to-real` command line (recorded in its page)."""
     words = ["fleet experiment sim-to-real", *(f"--seeds {s}" for s in seeds), f"--out {out}"]
     words += [f"--fleet-config {fleet_config}"] if fleet_config != SIM_TO_REAL_FLEET else []
@@ -159,6 +160,7 @@ def sim_to_real_command_line(seeds: list[int], out: Path, fleet_config: Path, ma
     words += [f"--finetune-epochs {finetune_epochs}"] if finetune_epochs != 20 else []
     words += [f"--collision-ratio {collision_ratio:g}"] if collision_ratio != 0.025 else []
     words += [f"--diagnostic-input {iv}" for iv in diagnostic_inputs]
+    words += [f"--diagnostic-config {path}" for path in diagnostic_configs]
     return " ".join(words)
 
 
@@ -184,6 +186,8 @@ def sim_to_real(
     collision_ratio: float = typer.Option(0.025, "--collision-ratio", help="r_col of the fine-tuning mixture"),
     diagnostic_input: list[str] = typer.Option([], "--diagnostic-input",
                                                help="extra twin baselines with this input version (e.g. ver3)"),
+    diagnostic_config: list[Path] = typer.Option(
+        [], "--diagnostic-config", help="a further twin fleet on which the --diagnostic-input baselines run (repeat)"),
     threads: int = typer.Option(1, "--threads", help="torch threads"),
     workers: int = typer.Option(1, "--workers", help="processes simulating the twin"),
     render_only: bool = typer.Option(False, "--render-only", help="only re-render the page from its JSON"),
@@ -201,12 +205,13 @@ def sim_to_real(
         console.print(f"[dim]{time.perf_counter() - started:7.1f} s[/] {message}", highlight=False)
 
     command = sim_to_real_command_line(seeds, out, fleet_config, matched_config, baseline_epochs, finetune_epochs,
-                                       collision_ratio, diagnostic_input, calibrated_config)
+                                       collision_ratio, diagnostic_input, calibrated_config, diagnostic_config)
     settings = SimToRealSettings(shared=shared or shared_folder(), out=out, work=work, fleet_config=fleet_config,
                                  matched_config=matched_config, calibrated_configs=tuple(calibrated_config),
                                  seeds=tuple(seeds), baseline_epochs=baseline_epochs,
                                  finetune_epochs=finetune_epochs, collision_ratio=collision_ratio, threads=threads,
-                                 workers=workers, command=command, diagnostic_inputs=tuple(diagnostic_input))
+                                 workers=workers, command=command, diagnostic_inputs=tuple(diagnostic_input),
+                                 diagnostic_configs=tuple(diagnostic_config))
     with user_errors(SimToRealError, RealLogsMissing, MixtureError, ExperimentTrainingError, RecordingError,
                      DetectorError, SimConfigError):
         if render_only:

@@ -101,6 +101,8 @@ class SimToRealSettings:
     budget_per_hour: float = 30.0
     #: Input versions of extra twin baselines (diagnostic rows), e.g. ('ver3',): τ_MOB and q̇ without tracking errors.
     diagnostic_inputs: tuple[str, ...] = ()
+    #: Twin fleets besides the product's on which the diagnostic input versions are repeated.
+    diagnostic_configs: tuple[Path, ...] = ()
     options: dict[str, Any] = field(default_factory=dict)
 
     def check(self) -> None:
@@ -113,6 +115,8 @@ class SimToRealSettings:
             raise SimToRealError(f"--collision-ratio must lie in (0, 1), got {self.collision_ratio}")
         if self.threads < 1 or self.workers < 1:
             raise SimToRealError("--threads and --workers must be >= 1")
+        if self.diagnostic_configs and not self.diagnostic_inputs:
+            raise SimToRealError("--diagnostic-config needs at least one --diagnostic-input (e.g. ver3)")
 
 
 def _digest(payload: Any) -> str:
@@ -306,7 +310,8 @@ def _provenance(ctx: _Context, sources: list[TwinSource], started: float) -> Sim
                 "cf_ms": 30.0, "grace_ms": 50.0, "budget_per_hour": s.budget_per_hour,
                 "matched_config": None if s.matched_config is None else str(s.matched_config),
                 "calibrated_configs": ",".join(map(str, s.calibrated_configs)) or None,
-                "diagnostic_inputs": ",".join(s.diagnostic_inputs) or None}
+                "diagnostic_inputs": ",".join(s.diagnostic_inputs) or None,
+                "diagnostic_configs": ",".join(map(str, s.diagnostic_configs)) or None}
     return SimToRealProvenance(
         command=s.command, commit=git_commit(), wall_s=round(time.perf_counter() - started, 1),
         generated_utc=_dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC"), twin_config=str(s.fleet_config),
@@ -342,16 +347,27 @@ def rerender(out: Path) -> Path:
     return Path(out)
 
 
+def _label(fleet: Path) -> str:
+    """Return how the tables name a twin fleet: its TOML's label, else 'calibrated to the real logs'."""
+    return load_fleet_config(fleet).label or "calibrated to the real logs"
+
+
+def _slug(fleet: Path) -> str:
+    """Return the model-name suffix of a twin fleet's baselines, e.g. '-calibrated' for sim_to_real_calibrated."""
+    return f"-{Path(fleet).stem.removeprefix('sim_to_real_')}"
+
+
 def _variants(settings: SimToRealSettings) -> list[_Variant]:
     """Return every twin baseline family, the product's first."""
     out = [_Variant("", "", settings.fleet_config)]
     if settings.matched_config is not None:
         out.append(_Variant(" (twin residual matched)", "-matched", settings.matched_config))
     for path in settings.calibrated_configs:
-        label = load_fleet_config(path).label or "calibrated to the real logs"
-        out.append(_Variant(f" (twin {label})", f"-{Path(path).stem.removeprefix('sim_to_real_')}", path))
+        out.append(_Variant(f" (twin {_label(path)})", _slug(path), path))
     out += [_Variant(f" ({iv}: no tracking-error input)", "", settings.fleet_config, iv)
             for iv in settings.diagnostic_inputs]
+    out += [_Variant(f" ({iv}: no tracking-error input, twin {_label(path)})", _slug(path), path, iv)
+            for path in settings.diagnostic_configs for iv in settings.diagnostic_inputs]
     return out
 
 

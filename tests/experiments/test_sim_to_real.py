@@ -16,6 +16,7 @@ from hypothesis import strategies as st
 
 from pipelines.data.recording import SIGNALS, Recording, RecordingHeader
 from pipelines.experiments.real_logs import import_split
+from pipelines.experiments.sim_to_real import SimToRealError, SimToRealSettings
 from pipelines.experiments.sim_to_real_data import (
     contact_events,
     free_motion_mask,
@@ -175,14 +176,17 @@ def test_the_command_on_a_tiny_twin_renders_the_table(shared_dir, work, real_tra
     env = dict(os.environ, PYTHONPATH=str(REPO), FLEET_SHARED=str(shared_dir))
     cmd = [sys.executable, "-m", "fleet.cli", "experiment", "sim-to-real", "--seeds", "4", "--out", str(out),
            "--work", str(work), "--fleet-config", str(fleet), "--calibrated-config", str(calibrated),
+           "--diagnostic-input", "ver3", "--diagnostic-config", str(calibrated),
            "--baseline-epochs", "1", "--finetune-epochs", "1"]
     done = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=240)
     assert done.returncode == 0, done.stdout + done.stderr
     page = out.read_text()
     result = json.loads(out.with_suffix(".json").read_text())
     tag = " (twin with a lag)"
+    ver3, ver3_lag = " (ver3: no tracking-error input)", " (ver3: no tracking-error input, twin with a lag)"
     assert [r["recipe"] for r in result["rows"]] == ["direct", "finetuned", "finetuned-real-collisions", "real",
-                                                     f"direct{tag}", f"finetuned{tag}"]
+                                                     f"direct{tag}", f"finetuned{tag}", f"direct{ver3}",
+                                                     f"finetuned{ver3}", f"direct{ver3_lag}", f"finetuned{ver3_lag}"]
     assert f"| direct transfer of the twin baseline{tag} | 4 | " in page
     assert f"| twin M0609-TINY-1{tag} |" in page
     assert all(r["real"]["events"] == 277 and r["seed"] == 4 for r in result["rows"])
@@ -195,6 +199,14 @@ def test_the_command_on_a_tiny_twin_renders_the_table(shared_dir, work, real_tra
     again = subprocess.run([*cmd, "--render-only"], cwd=REPO, env=env, capture_output=True, text=True, timeout=60)
     assert again.returncode == 0, again.stderr
     assert "hand-written findings" not in out.read_text()
+
+
+def test_a_diagnostic_fleet_without_a_diagnostic_input_is_refused(tmp_path):
+    fleet = tmp_path / "f.toml"
+    settings = SimToRealSettings(shared=tmp_path, out=tmp_path / "x.md", work=tmp_path, fleet_config=fleet,
+                                 diagnostic_configs=(fleet,))
+    with pytest.raises(SimToRealError, match="--diagnostic-config needs at least one --diagnostic-input"):
+        settings.check()
 
 
 def test_render_only_without_a_result_names_the_missing_file(tmp_path):
