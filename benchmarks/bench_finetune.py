@@ -46,7 +46,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=Path("data/transfer"))
     parser.add_argument("--baseline", type=Path, default=Path("runs/baseline_2src"))
-    parser.add_argument("--epochs", type=int, default=20)
+    parser.add_argument("--epochs", type=int, default=FINETUNE_DEFAULTS["max_epochs"])
     parser.add_argument("--collision-ratio", default="0.025", help="a ratio, or 'auto' for the line search")
     parser.add_argument("--batch-size", type=int, default=FINETUNE_DEFAULTS["batch_size"])
     parser.add_argument("--lr", type=float, default=FINETUNE_DEFAULTS["lr"])
