@@ -189,6 +189,8 @@ def test_the_command_on_a_tiny_twin_renders_the_table(shared_dir, work, real_tra
                                                      f"finetuned{ver3}", f"direct{ver3_lag}", f"finetuned{ver3_lag}"]
     assert f"| direct transfer of the twin baseline{tag} | 4 | " in page
     assert f"| twin M0609-TINY-1{tag} |" in page
+    drive = page[page.index("## The drive and the contacts"):]
+    assert f"| twin M0609-TINY-1{tag} | " in drive and "| real tool5kg_log1 | 5." in drive  # the real 5.5 ms lag
     assert all(r["real"]["events"] == 277 and r["seed"] == 4 for r in result["rows"])
     assert "| direct transfer of the twin baseline | 4 | " in page
     assert "onset tolerance 200 ms" in page and "hand-written findings" in page
