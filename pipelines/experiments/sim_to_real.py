@@ -348,8 +348,8 @@ def rerender(out: Path) -> Path:
 
 
 def _label(fleet: Path) -> str:
-    """Return how the tables name a twin fleet: its TOML's label, else 'calibrated to the real logs'."""
-    return load_fleet_config(fleet).label or "calibrated to the real logs"
+    """Return how the tables name a twin fleet: its TOML's label, else its file name."""
+    return load_fleet_config(fleet).label or Path(fleet).stem
 
 
 def _slug(fleet: Path) -> str:
@@ -360,10 +360,8 @@ def _slug(fleet: Path) -> str:
 def _variants(settings: SimToRealSettings) -> list[_Variant]:
     """Return every twin baseline family, the product's first."""
     out = [_Variant("", "", settings.fleet_config)]
-    if settings.matched_config is not None:
-        out.append(_Variant(" (twin residual matched)", "-matched", settings.matched_config))
-    for path in settings.calibrated_configs:
-        out.append(_Variant(f" (twin {_label(path)})", _slug(path), path))
+    matched = () if settings.matched_config is None else (settings.matched_config,)
+    out += [_Variant(f" (twin {_label(path)})", _slug(path), path) for path in (*matched, *settings.calibrated_configs)]
     out += [_Variant(f" ({iv}: no tracking-error input)", "", settings.fleet_config, iv)
             for iv in settings.diagnostic_inputs]
     out += [_Variant(f" ({iv}: no tracking-error input, twin {_label(path)})", _slug(path), path, iv)

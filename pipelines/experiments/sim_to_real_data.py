@@ -31,6 +31,7 @@ import numpy as np
 from pipelines.data.recording import Recording, RecordingError, read_header, read_recording, write_recording
 from pipelines.data.resample import resample_recording
 from pipelines.dynamics.robot import Tool, file_sha256
+from pipelines.evaluate.events import runs_of
 from pipelines.experiments.datasets import _is_cached, _run_jobs, cache_path
 from pipelines.sim.fleet import FleetConfig, plan_fleet
 from pipelines.sim.runner import nominal_model
@@ -218,9 +219,9 @@ def contact_events(recordings: Sequence[Recording], after_s: float = 0.2) -> Con
     for rec in recordings:
         errors, label = _fit_errors([rec])
         rate = rec.header.rate_hz
-        edges = np.flatnonzero(np.diff(np.concatenate([[0], label.astype(np.int8), [0]])))
+        runs = runs_of(label, np.zeros(len(label), dtype=bool))  # an observer restart does not split an event
         tail = int(round(after_s * rate))
-        for a, b in zip(edges[::2], edges[1::2], strict=True):
+        for a, b in zip(runs.start, runs.stop, strict=True):
             peaks.append(np.abs(errors[a:min(b + tail, len(errors))]).max(axis=0))
             lengths.append((b - a) / rate)
         minutes += rec.duration_s / 60.0

@@ -139,7 +139,7 @@ def test_a_session_program_gives_every_unit_the_same_moves(tmp_path: Path) -> No
 
 
 def test_a_label_names_a_fleet_without_changing_its_content() -> None:
-    plain = load_fleet_config(FLEETS / "sim_to_real_matched.toml")
+    plain = load_fleet_config(FLEETS / "sim_to_real.toml")
     calibrated = load_fleet_config(FLEETS / "sim_to_real_calibrated.toml")
     assert plain.label is None and calibrated.label == "calibrated to the real logs"
     relabelled = calibrated.model_copy(update={"label": "another name"})
