@@ -75,6 +75,9 @@ RECIPES: dict[str, Recipe] = {r.name: r for r in (
            _TRAIN + " --val-fraction 0.15 --scaler-quantile 0.001"),
     Recipe("paper-batch", "mnn", {**_SHIPPED, "batch_size": 1000},
            "the paper's batch of 1000 (fast preset otherwise)", _TRAIN + " --val-fraction 0.15 --batch-size 1000"),
+    Recipe("paper-preset", "mnn", {**_SHIPPED, "preset": "paper"},
+           "the paper's whole schedule: batch 1000, Adam lr 1e-5 constant, 500 epochs (reference/003 §II-E)",
+           _TRAIN + " --val-fraction 0.15 --preset paper"),
     Recipe("heldout-calibration", "mnn", {"val_fraction": 0.0},
            "the fixed recipe trained without tool log 6; its threshold is calibrated on log 6's free motion, "
            "which it never saw (a unit's threshold set on its held-out upload)",

@@ -25,7 +25,8 @@ MAIN_ROWS: tuple[tuple[str, str], ...] = (
     ("mob-budget", "MOB + friction, k·σ for the FP budget (new default)"),
 )
 #: The one-change variants of the shipped recipe that the ablation compares.
-ABLATION: tuple[str, ...] = ("shipped", "full-data", "onset-ignore", "response-labels", "robust-scaler", "paper-batch")
+ABLATION: tuple[str, ...] = ("shipped", "full-data", "onset-ignore", "response-labels", "robust-scaler", "paper-batch",
+                             "paper-preset")
 
 Pick = Callable[[SeedFigures], RealFigures]
 
