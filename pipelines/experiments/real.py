@@ -25,7 +25,16 @@ import numpy as np
 
 from pipelines.atomic import atomic_write, write_json_atomic
 from pipelines.data.recording import Recording
-from pipelines.experiments.real_metrics import CF_MS, RealFigures, at_budget, figures, threshold_for_budget
+from pipelines.experiments.real_metrics import (
+    CF_MS,
+    RealFigures,
+    at_budget,
+    at_miss_budget,
+    figures,
+    least_missed,
+    miss_curve,
+    threshold_for_budget,
+)
 from pipelines.models.base import Detector
 
 __all__ = ["RECIPES", "Recipe", "SeedFigures", "recipe_scores", "seed_figures"]
@@ -190,7 +199,7 @@ def recipe_scores(recipe: Recipe, seed: int, train: Sequence[Recording], validat
 
 
 POINTS = ("shipped", "shipped_cf", "calibrated", "calibrated_cf", "matched", "matched_wide", "from_response",
-          "matched_cf", "matched_wide_cf")
+          "matched_cf", "matched_wide_cf", "from_response_matched", "fewest_missed")
 #: A wider matched budget: the validation logs hold 0.1 free-motion hours, so 30/h is 3 false alarms.
 WIDE_BUDGET_PER_H = 100.0
 
@@ -209,16 +218,23 @@ class SeedFigures:
     from_response: RealFigures
     matched_cf: RealFigures
     matched_wide_cf: RealFigures
+    #: The budget's matched threshold judged against labels at the torque response.
+    from_response_matched: RealFigures
+    #: Over all thresholds on validation: the fewest misses, and the cheapest point within the DF goal.
+    fewest_missed: RealFigures
+    goal_df: RealFigures | None
 
     def to_json(self) -> dict[str, Any]:
-        """Return the figures as plain JSON, one object per operating point."""
-        return {"seed": self.seed, **{k: getattr(self, k).model_dump(mode="json")
-                                      for k in POINTS}}
+        """Return the figures as plain JSON, one object per operating point (goal_df may be null)."""
+        goal = None if self.goal_df is None else self.goal_df.model_dump(mode="json")
+        return {"seed": self.seed, **{k: getattr(self, k).model_dump(mode="json") for k in POINTS}, "goal_df": goal}
 
     @classmethod
     def from_json(cls, payload: dict[str, Any]) -> SeedFigures:
         """Rebuild from `to_json` output."""
-        return cls(seed=int(payload["seed"]), **{k: RealFigures.model_validate(payload[k]) for k in POINTS})
+        goal = payload["goal_df"]
+        return cls(seed=int(payload["seed"]), **{k: RealFigures.model_validate(payload[k]) for k in POINTS},
+                   goal_df=None if goal is None else RealFigures.model_validate(goal))
 
 
 def seed_figures(seed: int, train_scores: Sequence[np.ndarray], val_scores: Sequence[np.ndarray],
@@ -230,7 +246,9 @@ def seed_figures(seed: int, train_scores: Sequence[np.ndarray], val_scores: Sequ
     `calibrate_on`: the training logs (indices) whose free motion sets the calibrated thresholds
     (default: all of them).
     `aligned` are the validation logs with labels starting at the torque response
-    (pipelines.experiments.real_labels): `from_response` is the wide matched point judged on them.
+    (pipelines.experiments.real_labels): `from_response` and `from_response_matched` are the wide and
+    the budget's matched points judged on them. `fewest_missed` and `goal_df` read the miss curve
+    over all thresholds (pipelines.experiments.real_metrics.miss_curve).
     The `_cf` points choose their threshold with the CF on (a CF tuned to the false-alarm budget).
     """
     chosen = range(len(train)) if calibrate_on is None else calibrate_on
@@ -238,11 +256,15 @@ def seed_figures(seed: int, train_scores: Sequence[np.ndarray], val_scores: Sequ
     t_plain = threshold_for_budget(cal_scores, cal_logs, budget_per_h)
     t_cf = threshold_for_budget(cal_scores, cal_logs, budget_per_h, CF_MS)
     wide = at_budget(val_scores, validation, WIDE_BUDGET_PER_H)
+    matched = at_budget(val_scores, validation, budget_per_h)
+    curve = miss_curve(val_scores, validation)
     return SeedFigures(seed=seed, shipped=figures(val_scores, validation, own_threshold),
                        shipped_cf=figures(val_scores, validation, own_threshold, CF_MS),
                        calibrated=figures(val_scores, validation, t_plain),
                        calibrated_cf=figures(val_scores, validation, t_cf, CF_MS),
-                       matched=at_budget(val_scores, validation, budget_per_h), matched_wide=wide,
+                       matched=matched, matched_wide=wide,
                        from_response=figures(val_scores, aligned, wide.threshold),
                        matched_cf=at_budget(val_scores, validation, budget_per_h, CF_MS),
-                       matched_wide_cf=at_budget(val_scores, validation, WIDE_BUDGET_PER_H, CF_MS))
+                       matched_wide_cf=at_budget(val_scores, validation, WIDE_BUDGET_PER_H, CF_MS),
+                       from_response_matched=figures(val_scores, aligned, matched.threshold),
+                       fewest_missed=least_missed(curve), goal_df=at_miss_budget(curve))

@@ -23,14 +23,18 @@ from pydantic import BaseModel, ConfigDict
 from pipelines.data.recording import Recording
 from pipelines.evaluate import DetectionReport, evaluate_many
 
-__all__ = ["ONSET_TOLERANCE_MS", "GRACE_MS", "CF_MS", "RealFigures", "at_budget", "figures", "real_report",
-           "threshold_for_budget"]
+__all__ = ["ONSET_TOLERANCE_MS", "GRACE_MS", "CF_MS", "DF_GOAL", "RealFigures", "at_budget", "at_miss_budget",
+           "figures", "least_missed", "miss_curve", "real_report", "threshold_for_budget"]
 
 #: Labels come from a hand-held switch and rise 0–20 samples (≤ 200 ms) before the torque response.
 ONSET_TOLERANCE_MS = 200.0
 GRACE_MS = 50.0
 #: The continuous filter reported beside no filter (t_c = 30 ms: 3 samples at 100 Hz).
 CF_MS = 30.0
+#: The goal's detection-failure rate (missed / events) for the shipped recipe on the real validation logs.
+DF_GOAL = 0.025
+#: Thresholds the miss curve is read at: 0.25 steps in logit from p = 4.5e-5 to 1 − 8.3e-7 (float32-distinct).
+MISS_GRID = (1.0 / (1.0 + np.exp(-np.arange(-10.0, 14.0 + 1e-9, 0.25)))).astype(np.float32)
 
 
 class RealFigures(BaseModel):
@@ -104,3 +108,26 @@ def at_budget(scores: Sequence[np.ndarray], recordings: Sequence[Recording], bud
               cf_ms: float = 0.0) -> RealFigures:
     """Return the figures at the threshold that spends `budget_per_h` false alarms on these same logs."""
     return figures(scores, recordings, threshold_for_budget(scores, recordings, budget_per_h, cf_ms), cf_ms)
+
+
+def miss_curve(scores: Sequence[np.ndarray], recordings: Sequence[Recording],
+               cf_ms: float = 0.0) -> list[RealFigures]:
+    """Return the figures at every threshold of MISS_GRID, ascending.
+
+    Misses do not fall monotonically as the threshold drops: below some threshold the score sits
+    above it through free motion, alarm runs start before an event's window and the event is
+    missed again. So the goal's points are read off the whole curve, not bisected.
+    """
+    return [figures(scores, recordings, float(t), cf_ms) for t in MISS_GRID]
+
+
+def least_missed(curve: Sequence[RealFigures]) -> RealFigures:
+    """Return the point with the fewest misses; of equals, the highest threshold (fewest false alarms)."""
+    fewest = min(f.missed for f in curve)
+    return max((f for f in curve if f.missed == fewest), key=lambda f: f.threshold)
+
+
+def at_miss_budget(curve: Sequence[RealFigures], df: float = DF_GOAL) -> RealFigures | None:
+    """Return the highest-threshold point that misses at most ⌊df · events⌋ events, None if no threshold does."""
+    within = [f for f in curve if f.missed <= int(df * f.events + 1e-9)]
+    return max(within, key=lambda f: f.threshold) if within else None

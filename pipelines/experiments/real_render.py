@@ -7,7 +7,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from pipelines.experiments.real import SeedFigures
-from pipelines.experiments.real_metrics import RealFigures
+from pipelines.experiments.real_metrics import DF_GOAL, RealFigures
 from pipelines.experiments.real_run import RealResult, RecipeResult
 
 __all__ = ["render_real", "ABLATION", "MAIN_ROWS"]
@@ -104,6 +104,25 @@ def _ablation(result: RealResult) -> list[str]:
     return lines
 
 
+def _goal(result: RealResult) -> list[str]:
+    """Per recipe: the DF goal's cost over all thresholds, and the budget point's delay from the torque response."""
+    budget = f"{result.fp_budget_per_h:g}"
+    lines = [f"| detector | fewest missed at any threshold | FPn/h there | FPn/h at DF ≤ {DF_GOAL:.1%} | "
+             f"@{budget}/h: missed | DD median from the switch | DD median from the torque response |",
+             "|---|---|---|---|---|---|---|"]
+    roles = dict(MAIN_ROWS)
+    for recipe in result.recipes:
+        figs = recipe.figures()
+        fewest, goal = [s.fewest_missed for s in figs], [s.goal_df for s in figs]
+        goal_cell = " / ".join("never" if g is None else f"{g.fpn_per_hour:.0f}" for g in goal)
+        label = roles.get(recipe.name, recipe.name)
+        lines.append(f"| {label} ({', '.join(recipe.members)}) | {_seeds([f.missed for f in fewest])} of "
+                     f"{fewest[0].events} | {_seeds([f.fpn_per_hour for f in fewest])} | {goal_cell} | "
+                     f"{_seeds([s.matched.missed for s in figs])} | {_seeds([s.matched.dd_median_ms for s in figs])} | "
+                     f"{_seeds([s.from_response_matched.dd_median_ms for s in figs])} |")
+    return lines
+
+
 def _shares(result: RealResult) -> list[str]:
     """One line per variant: its change of missed events and median DD at 100/h against the shipped recipe."""
     base = _find(result, "shipped")
@@ -168,6 +187,18 @@ def render_real(result: RealResult, findings: Sequence[str] = ()) -> str:
     """Return docs/real.md: header, detector table, ablation, findings, sim-to-real link, data hashes."""
     lines = _header(result)
     lines += ["## Detectors on the validation logs", "", *_main_table(result), ""]
+    events = result.recipes[0].figures()[0].matched.events if result.recipes else 0
+    lines += ["## The goal, at any threshold", "",
+              f"The goal asks for DF ≤ {DF_GOAL:.1%} (at most {int(DF_GOAL * events + 1e-9)} of {events} missed) "
+              f"and a median DD ≤ 50 ms at ≤ {result.fp_budget_per_h:g} FPn/h. Here every detector's threshold "
+              "is swept over p = 4.5·10⁻⁵ … 1 − 8·10⁻⁷ (0.25 steps in logit, no CF) on the validation logs "
+              "themselves: the fewest misses any threshold gives, and the fewest false alarms at which the "
+              "DF goal holds ('never': at no threshold). Far below the operating range the score stays above "
+              "the threshold through free motion, alarms start before an event's window and miss it, so the "
+              "fewest misses sit at thousands of FPn/h, where part of the hits are alarms that happen to start "
+              "inside a window: an optimistic floor, not an operating point. The delay columns take the "
+              f"@{result.fp_budget_per_h:g}/h matched threshold and measure it from the switch and from the "
+              "torque response (labels moved by pipelines.experiments.real_labels).", "", *_goal(result), ""]
     lines += ["## Why the MNN is late: one change at a time", "",
               "Each variant changes one thing of the shipped recipe; compared at equal false alarms on validation "
               f"(@{result.fp_budget_per_h:g}/h is 3 false alarms in the 0.1 free-motion hours, so @100/h is "

@@ -26,7 +26,7 @@ from pipelines.experiments.runner import git_commit
 
 __all__ = ["REAL_SCHEMA_VERSION", "RealResult", "RecipeResult", "run_real"]
 
-REAL_SCHEMA_VERSION = 1
+REAL_SCHEMA_VERSION = 2
 #: The MNN's own alarm threshold (reference/003) and the MOB score's (ratio 1 ↦ 0.5).
 OWN_THRESHOLD = {"mnn": 0.99, "mob": 0.5}
 

@@ -5,11 +5,20 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from pipelines.data.recording import SIGNALS, Recording, RecordingHeader
 from pipelines.evaluate import evaluate_many
 from pipelines.experiments.real_labels import align_labels, response_onsets
-from pipelines.experiments.real_metrics import figures, real_report, threshold_for_budget
+from pipelines.experiments.real_metrics import (
+    at_miss_budget,
+    figures,
+    least_missed,
+    miss_curve,
+    real_report,
+    threshold_for_budget,
+)
 from pipelines.features import MinMaxScaler
 from pipelines.models.mob import MOBConfig, MOBFrictionDetector, MOBState
 from pipelines.train.config import resolve_config
@@ -159,3 +168,54 @@ def test_the_friction_input_replaces_tau_mob_by_what_the_friction_model_leaves()
     [fitted], [other] = _friction_compensated([rec], [rec])
     assert np.std(fitted.tau_mob) < 0.1 * np.std(rec.tau_mob)  # the friction is taken out
     assert np.array_equal(other.tau_mob, fitted.tau_mob) and np.array_equal(other.dq, rec.dq)
+
+
+def _events_recording(n_events: int, silent: int, free_level: float = 0.0, seed: int = 0):
+    """n_events 0.5 s collisions 3 s apart; the first `silent` score 0 (no response), the rest 0.9."""
+    n = 300 * (n_events + 1)
+    label = np.zeros(n, dtype=bool)
+    score = np.full(n, free_level, dtype=np.float32)
+    for i in range(n_events):
+        onset = 300 * (i + 1)
+        label[onset:onset + 50] = True
+        score[onset + 5:onset + 50] = 0.0 if i < silent else 0.9
+    return score, recording(label, seed=seed)
+
+
+def test_the_df_goal_point_is_the_highest_threshold_that_misses_at_most_the_budget():
+    score, rec = _events_recording(80, silent=2)  # ⌊2.5 % of 80⌋ = 2 may be missed
+    curve = miss_curve([score], [rec])
+    goal = at_miss_budget(curve)
+    assert goal is not None and goal.missed == 2 and goal.false_positives == 0
+    assert goal.threshold < 0.9 <= min(f.threshold for f in curve if f.missed > 2)
+    assert least_missed(curve).missed == 2
+
+
+def test_the_df_goal_is_never_reached_when_more_events_than_the_budget_show_no_response():
+    score, rec = _events_recording(80, silent=3)
+    curve = miss_curve([score], [rec])
+    assert at_miss_budget(curve) is None
+    assert least_missed(curve).missed == 3
+
+
+def test_misses_rise_again_when_the_threshold_drops_below_the_free_motion_score():
+    score, rec = _events_recording(40, silent=0, free_level=0.5)
+    curve = miss_curve([score], [rec])
+    low = [f for f in curve if f.threshold < 0.5]
+    assert low and all(f.missed == 40 for f in low)  # one alarm from the start: every event missed
+    fewest = least_missed(curve)
+    assert fewest.missed == 0 and 0.5 <= fewest.threshold < 0.9
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_the_goal_points_agree_with_the_miss_curve(seed: int):
+    rng = np.random.default_rng(seed)
+    score, rec = _events_recording(40, silent=int(rng.integers(0, 4)))
+    score = np.clip(score + rng.beta(1, 20, score.size).astype(np.float32), 0, 1).astype(np.float32)
+    curve = miss_curve([score], [rec])
+    fewest, goal = least_missed(curve), at_miss_budget(curve)
+    assert fewest.missed == min(f.missed for f in curve)
+    assert (goal is None) == (fewest.missed > 1)  # ⌊2.5 % of 40⌋ = 1
+    if goal is not None:
+        assert goal.missed <= 1 and all(f.missed > 1 for f in curve if f.threshold > goal.threshold)

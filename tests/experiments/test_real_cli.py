@@ -48,5 +48,15 @@ def test_the_default_mob_policy_keeps_its_false_alarm_budget_on_the_real_validat
 
 def test_a_later_result_schema_is_refused(real_page):
     _, result = real_page
-    with pytest.raises(ValueError, match="schema 2 is not 1"):
-        RealResult.model_validate({**result.model_dump(mode="json"), "schema_version": 2})
+    with pytest.raises(ValueError, match="schema 3 is not 2"):
+        RealResult.model_validate({**result.model_dump(mode="json"), "schema_version": 3})
+
+
+def test_the_goal_section_sweeps_every_threshold(real_page):
+    page, result = real_page
+    assert "## The goal, at any threshold" in page and "at most 6 of 277 missed" in page
+    for recipe in result.recipes:
+        own = recipe.figures()[0]
+        # the MOB's own threshold (0.5) is on the sweep's grid, so the sweep can only do as well or better
+        assert own.fewest_missed.missed <= own.shipped.missed
+        assert own.goal_df is None or own.goal_df.missed <= 6
