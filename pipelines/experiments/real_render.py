@@ -160,7 +160,7 @@ def _header(result: RealResult) -> list[str]:
              ". Figures per seed (seeds " + ", ".join(map(str, result.seeds)) + ") separated by ' / ' for "
              "every trained network (the MOB fit is deterministic: one); the JSON beside this page holds every "
              "number. Models and scores are cached under the run's --work folder (runs/real), keyed by recipe, "
-             "seed and data hashes; a fresh run trains each network on one thread (about 2–4 min each).", "",
+             "seed and data hashes; a fresh run trains each network on one thread (about 2–4 min each; 6–7 min for the paper's 500-epoch schedule).", "",
              "Evaluation: events are the labelled runs of each log file (the README's count; an observer restart "
              f"inside a run does not split it). Onset tolerance **{result.onset_tolerance_ms:g} ms** (the hand "
              f"switch rises up to 20 samples before the torque), grace {result.grace_ms:g} ms after the label "
