@@ -21,11 +21,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-from pipelines.data.importer import import_file
+from pipelines.data.importer import import_file, load_import_map
 from pipelines.data.recording import Recording, RecordingError, read_recording
-from pipelines.dynamics.robot import file_sha256
+from pipelines.dynamics.robot import RobotModel, Tool, file_sha256, load_robot
 
-__all__ = ["REAL_SPLIT", "RealLog", "RealLogsMissing", "import_split", "real_logs"]
+__all__ = ["REAL_SPLIT", "RealLog", "RealLogsMissing", "import_split", "nominal_robot", "real_logs"]
 
 RealSplit = Literal["train", "validation", "sample"]
 TOOL_DIR = "datasets/doosan_m0609_tool5kg"
@@ -90,3 +90,10 @@ def import_split(shared_dir: str | Path, split: RealSplit, cache_dir: str | Path
             pass
         recordings.append(import_file(log.path, map_path, log.urdf, out))
     return recordings
+
+
+def nominal_robot(shared_dir: str | Path, split: RealSplit, map_path: str | Path = DEFAULT_MAP) -> RobotModel:
+    """The nominal model `split` imports with: its URDF, the map's rotor inertia and declared tool."""
+    unit = load_import_map(map_path).unit
+    urdf = real_logs(shared_dir, split)[0].urdf
+    return load_robot(urdf, rotor_inertia=unit.rotor_inertia, tool=Tool(unit.tool_mass_kg, unit.tool_com_m))

@@ -19,14 +19,16 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from pipelines.data.recording import Recording
 from pipelines.experiments.real import FP_BUDGET_PER_H, RECIPES, SeedFigures, recipe_scores, seed_figures
-from pipelines.experiments.real_labels import align_labels, fit_residual, label_leads
-from pipelines.experiments.real_logs import RealLogsMissing, import_split, real_logs
+from pipelines.experiments.real_labels import align_labels, fit_residual, label_leads, separability, with_observer_gain
+from pipelines.experiments.real_logs import RealLogsMissing, import_split, nominal_robot, real_logs
 from pipelines.experiments.real_metrics import CF_MS, GRACE_MS, ONSET_TOLERANCE_MS
 from pipelines.experiments.runner import git_commit
 
 __all__ = ["REAL_SCHEMA_VERSION", "RealResult", "RecipeResult", "run_real"]
 
 REAL_SCHEMA_VERSION = 2
+#: Observer gains (1/s) the label lead and the events' separability are compared at: the import map's and a fast one.
+SEPARABILITY_GAINS = (20.0, 100.0)
 #: The MNN's own alarm threshold (reference/003) and the MOB score's (ratio 1 ↦ 0.5).
 OWN_THRESHOLD = {"mnn": 0.99, "mob": 0.5}
 
@@ -49,6 +51,21 @@ class RecipeResult(BaseModel):
         return [SeedFigures.from_json(s) for s in self.seeds]
 
 
+class SeparabilityFigures(BaseModel):
+    """At one observer gain, on validation: the 3 σ first-crossing lead and the events' share above chance."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    observer_gain: float
+    events: int
+    pseudo_onsets: int
+    lags_ms: list[float]
+    separable: list[float] = Field(description="per lag: share of events above the 90th percentile of chance")
+    chance_response: float = Field(description="share of pseudo-onsets with a first 3 σ 'response'")
+    leads_found: int
+    lead_median_ms: float | None
+
+
 class RealResult(BaseModel):
     """The whole comparison: provenance, evaluation settings, data files with sha256, recipes."""
 
@@ -66,6 +83,7 @@ class RealResult(BaseModel):
     seeds: list[int]
     label_lead_ms: dict[str, list[float]] = Field(
         description="per split: events with a response found, then lead percentiles 10/25/50/75/90 (ms)")
+    separability: list[SeparabilityFigures] = Field(default_factory=list)
     recipes: list[RecipeResult]
 
     @field_validator("schema_version")
@@ -111,6 +129,26 @@ def _ensembles(name: str, per_seed: dict[int, tuple[list[np.ndarray], list[np.nd
     return RecipeResult(name=f"{name}+ensemble", summary=f"AND ensemble of two seeds of '{name}'",
                         command=f"{recipe.cli} (two seeds), fleet evaluate --model A --model B",
                         members=members, seeds=rows)
+
+
+def _separability(shared_dir: str | Path, train: Sequence[Recording],
+                  validation: Sequence[Recording]) -> list[SeparabilityFigures]:
+    """The label lead and the events' separability on validation, at each of SEPARABILITY_GAINS."""
+    from pipelines.experiments.real_labels import SEPARABLE_AT_MS
+
+    robot = nominal_robot(shared_dir, "validation")
+    out = []
+    for gain in SEPARABILITY_GAINS:
+        same = all(abs(g - gain) < 1e-9 for g in validation[0].header.observer_gain)
+        tr, va = (train, validation) if same else (with_observer_gain(train, robot, gain),
+                                                   with_observer_gain(validation, robot, gain))
+        residual = fit_residual(tr)
+        sep, leads = separability(va, residual), _leads(va, residual)
+        out.append(SeparabilityFigures(observer_gain=gain, events=sep.events, pseudo_onsets=sep.pseudo_onsets,
+                                       lags_ms=[float(v) for v in SEPARABLE_AT_MS], separable=list(sep.separable),
+                                       chance_response=sep.chance_response, leads_found=int(leads[0]),
+                                       lead_median_ms=leads[3] if len(leads) == 6 else None))
+    return out
 
 
 def _left_out(calibration_log: str | None, train_names: Sequence[str]) -> list[int]:
@@ -162,4 +200,5 @@ def run_real(shared_dir: str | Path, work_dir: str | Path, recipes: Sequence[str
     return RealResult(command=command, commit=git_commit(),
                       generated_utc=_dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
                       data=[{"split": x.split, "file": x.path.name, "sha256": x.sha256} for x in logs],
-                      seeds=list(seeds), label_lead_ms=leads, recipes=results)
+                      seeds=list(seeds), label_lead_ms=leads, separability=_separability(shared_dir, train, validation),
+                      recipes=results)

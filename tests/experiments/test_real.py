@@ -219,3 +219,35 @@ def test_the_goal_points_agree_with_the_miss_curve(seed: int):
     assert (goal is None) == (fewest.missed > 1)  # ⌊2.5 % of 40⌋ = 1
     if goal is not None:
         assert goal.missed <= 1 and all(f.missed > 1 for f in curve if f.threshold > goal.threshold)
+
+
+def _zero_friction_residual() -> MOBFrictionDetector:
+    return MOBFrictionDetector(MOBConfig(policy="paper"),
+                               MOBState(np.zeros((5, 6)), np.full((2, 6), 0.1), np.ones((2, 6)), np.ones((2, 6))))
+
+
+def test_pseudo_onsets_lie_on_a_grid_at_least_a_second_from_every_label():
+    from pipelines.experiments.real_labels import PSEUDO_STEP, pseudo_onsets
+
+    label = np.zeros(3000, dtype=bool)
+    label[1000:1060] = True
+    onsets = pseudo_onsets(recording(label))
+    assert onsets.size and np.all(onsets % PSEUDO_STEP == 8 % PSEUDO_STEP)
+    assert np.all((onsets < 1000 - 100) | (onsets > 1059 + 100))
+
+
+def test_an_event_is_separable_from_chance_only_once_its_torque_responds():
+    from pipelines.experiments.real_labels import SEPARABLE_AT_MS, separability
+
+    n, period = 40 * 400, 400
+    label = np.zeros(n, dtype=bool)
+    tau = np.random.default_rng(5).normal(0, 0.1, (n, 6))
+    for onset in range(200, n - period, period):
+        label[onset:onset + 60] = True
+        tau[onset + 12:onset + 60, 1] += 2.0  # the torque responds 120 ms after the switch
+    sep = separability([recording(label, tau_mob=tau)], _zero_friction_residual())
+    share = dict(zip(SEPARABLE_AT_MS, sep.separable, strict=True))
+    assert sep.events == 39 and sep.pseudo_onsets > 50
+    assert share[0] < 0.4 and share[50] < 0.4 and share[100] < 0.4  # noise only: about the 10 % chance level
+    assert share[150] == share[200] == share[300] == 1.0
+    assert sep.chance_response > 0.3  # max over 6 joints x 43 samples of white noise crosses 3 σ often

@@ -60,3 +60,14 @@ def test_the_goal_section_sweeps_every_threshold(real_page):
         # the MOB's own threshold (0.5) is on the sweep's grid, so the sweep can only do as well or better
         assert own.fewest_missed.missed <= own.shipped.missed
         assert own.goal_df is None or own.goal_df.missed <= 6
+
+
+def test_the_lead_is_compared_at_the_import_gain_and_a_fast_observer(real_page):
+    page, result = real_page
+    by_gain = {s.observer_gain: s for s in result.separability}
+    assert sorted(by_gain) == [20.0, 100.0]
+    assert by_gain[20.0].leads_found == result.label_lead_ms["validation"][0]  # the same rule, the same logs
+    for sep in by_gain.values():
+        assert sep.events == 277 and sep.pseudo_onsets > 100 and 0.0 < sep.chance_response < 1.0
+        assert sep.separable[-1] > sep.separable[0]  # 300 ms after the switch more events stand out than at 0
+    assert "| 100 /s |" in page

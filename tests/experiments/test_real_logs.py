@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from pipelines.experiments.real_logs import REAL_SPLIT, RealLogsMissing, import_split, real_logs
@@ -31,3 +32,15 @@ def test_the_validation_logs_import_once_and_then_come_from_the_cache(shared_dir
 def test_a_missing_log_is_named(tmp_path):
     with pytest.raises(RealLogsMissing, match=r"tool5kg_log7.csv.gz"):
         real_logs(tmp_path, "validation")
+
+
+def test_the_observer_recomputed_at_the_import_gain_gives_the_imported_residual(shared_dir, tmp_path):
+    from pipelines.experiments.real_labels import with_observer_gain
+    from pipelines.experiments.real_logs import nominal_robot
+
+    log7 = import_split(shared_dir, "validation", tmp_path)[:1]
+    robot = nominal_robot(shared_dir, "validation")
+    same, fast = (with_observer_gain(log7, robot, gain)[0] for gain in (20.0, 100.0))
+    assert np.abs(same.tau_mob - log7[0].tau_mob).max() < 1e-3  # Nm, against peaks of ~100 Nm
+    assert fast.header.observer_gain == (100.0,) * 6 and len(fast) == len(log7[0])
+    assert np.abs(fast.tau_mob - log7[0].tau_mob).max() > 1.0  # a faster observer: a different residual
