@@ -57,6 +57,8 @@ class Recipe:
     calibration_log: str | None = None
     #: "mob": the network sees τ_MOB; "friction-compensated": τ_MOB − τ_f, friction fitted on training free motion.
     residual: str = "mob"
+    #: k0 (1/s) τ_MOB is recomputed at before training and scoring (None: the import map's, 20 /s).
+    observer_gain: float | None = None
 
     @property
     def learned(self) -> bool:
@@ -96,6 +98,9 @@ RECIPES: dict[str, Recipe] = {r.name: r for r in (
            "the fixed recipe on the friction-compensated residual τ_MOB − τ_f (Coulomb + viscous fitted on the "
            "training logs' free motion) in place of τ_MOB", _TRAIN + " on logs whose τ_MOB is friction-compensated",
            residual="friction-compensated"),
+    Recipe("fast-observer", "mnn", {"val_fraction": 0.0},
+           "the fixed recipe on τ_MOB recomputed at k0 = 100 /s in place of 20 /s (a 10 ms observer time "
+           "constant, not 50 ms)", _TRAIN + " on logs imported with observer_gain = 100", observer_gain=100.0),
     Recipe("mob-paper", "mob", {"policy": "paper"},
            "MOB + friction, thresholds 25 % / 100 % of the max training error (eq. 18)",
            "fleet train --detector mob --mob-policy paper"),
@@ -117,6 +122,8 @@ def _key(recipe: Recipe, seed: int, data_sha256: Sequence[str]) -> str:
         fields["calibration_log"] = recipe.calibration_log
     if recipe.residual != "mob":
         fields["residual"] = recipe.residual
+    if recipe.observer_gain is not None:
+        fields["observer_gain"] = recipe.observer_gain
     text = json.dumps(fields, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 

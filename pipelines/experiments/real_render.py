@@ -19,6 +19,7 @@ MAIN_ROWS: tuple[tuple[str, str], ...] = (
     ("full-data+ensemble", "best recipe"),
     ("heldout-calibration", "fixed recipe, threshold on held-out free motion"),
     ("friction-input", "fixed recipe on the friction-compensated residual"),
+    ("fast-observer", "fixed recipe on a fast observer (k0 = 100 /s)"),
     ("shipped+ensemble", "shipped, AND ensemble"),
     ("mob-paper", "MOB + friction, paper thresholds"),
     ("mob-ksigma", "MOB + friction, k·σ for event F1"),

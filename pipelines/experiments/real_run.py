@@ -131,17 +131,23 @@ def _ensembles(name: str, per_seed: dict[int, tuple[list[np.ndarray], list[np.nd
                         members=members, seeds=rows)
 
 
+def _at_gain(gain: float | None, shared_dir: str | Path, train: Sequence[Recording],
+             validation: Sequence[Recording]) -> tuple[Sequence[Recording], Sequence[Recording]]:
+    """The splits with τ_MOB at observer gain `gain` (unchanged when None or already at it)."""
+    if gain is None or all(abs(g - gain) < 1e-9 for g in validation[0].header.observer_gain):
+        return train, validation
+    robot = nominal_robot(shared_dir, "validation")
+    return with_observer_gain(train, robot, gain), with_observer_gain(validation, robot, gain)
+
+
 def _separability(shared_dir: str | Path, train: Sequence[Recording],
                   validation: Sequence[Recording]) -> list[SeparabilityFigures]:
     """The label lead and the events' separability on validation, at each of SEPARABILITY_GAINS."""
     from pipelines.experiments.real_labels import SEPARABLE_AT_MS
 
-    robot = nominal_robot(shared_dir, "validation")
     out = []
     for gain in SEPARABILITY_GAINS:
-        same = all(abs(g - gain) < 1e-9 for g in validation[0].header.observer_gain)
-        tr, va = (train, validation) if same else (with_observer_gain(train, robot, gain),
-                                                   with_observer_gain(validation, robot, gain))
+        tr, va = _at_gain(gain, shared_dir, train, validation)
         residual = fit_residual(tr)
         sep, leads = separability(va, residual), _leads(va, residual)
         out.append(SeparabilityFigures(observer_gain=gain, events=sep.events, pseudo_onsets=sep.pseudo_onsets,
@@ -186,9 +192,10 @@ def run_real(shared_dir: str | Path, work_dir: str | Path, recipes: Sequence[str
             recipe = dataclasses.replace(recipe, options={**recipe.options, "max_epochs": max_epochs})
         own = OWN_THRESHOLD["mob" if recipe.detector == "mob" else "mnn"]
         left_out = _left_out(recipe.calibration_log, train_names)
-        per_seed = {s: recipe_scores(recipe, s, train, validation, work / "models", hashes, threads, log, left_out)
+        tr, va = _at_gain(recipe.observer_gain, shared_dir, train, validation)
+        per_seed = {s: recipe_scores(recipe, s, tr, va, work / "models", hashes, threads, log, left_out)
                     for s in (seeds if recipe.learned else seeds[:1])}
-        rows = [seed_figures(s, *per_seed[s], train, validation, own, aligned,
+        rows = [seed_figures(s, *per_seed[s], tr, va, own, aligned,
                              calibrate_on=left_out or None).to_json() for s in per_seed]
         results.append(RecipeResult(name=name, summary=recipe.summary, command=recipe.cli,
                                     members=[f"s{s}" for s in per_seed], seeds=rows,
