@@ -28,8 +28,8 @@ from pipelines.dynamics.robot import RobotModel
 from pipelines.evaluate import runs_of
 from pipelines.models.mob import MOBConfig, MOBFrictionDetector
 
-__all__ = ["RESPONSE_K", "SEPARABLE_AT_MS", "Separability", "align_labels", "fit_residual", "label_leads",
-           "pseudo_onsets", "response_onsets", "separability", "with_observer_gain"]
+__all__ = ["RESPONSE_K", "SEPARABLE_AT_MS", "WINDOW_QUANTILES", "Separability", "align_labels", "fit_residual",
+           "label_leads", "pseudo_onsets", "response_onsets", "separability", "with_observer_gain"]
 
 RESPONSE_K = 3.0
 #: Search the response from 3 samples before the labelled onset to this many after it.
@@ -41,6 +41,8 @@ SEPARABLE_AT_MS = (0, 50, 100, 150, 200, 300)
 PSEUDO_STEP = 50
 PSEUDO_CLEAR_S = 1.0
 CHANCE_QUANTILE = 0.9
+#: Quantiles of the pseudo-onsets' window maxima that `Separability.never_above` compares events with.
+WINDOW_QUANTILES = (0.5, 0.9)
 
 
 def fit_residual(train: Sequence[Recording]) -> MOBFrictionDetector:
@@ -106,6 +108,9 @@ class Separability:
     separable: tuple[float, ...]
     #: Share of pseudo-onsets with a first k σ 'response' in the search window (response_onsets' rule).
     chance_response: float
+    #: Per quantile of WINDOW_QUANTILES: share of events whose largest deviation in the whole window
+    #: (−30 … +400 ms) stays at or below that quantile of the pseudo-onsets' largest deviations.
+    never_above: tuple[float, ...]
 
 
 def _curves(recording: Recording, ext: np.ndarray, sigma: np.ndarray, onsets: np.ndarray) -> list[np.ndarray]:
@@ -131,8 +136,10 @@ def separability(recordings: Sequence[Recording], residual: MOBFrictionDetector,
     lags = [_BASE[1] + int(round(ms / dt_ms)) for ms in SEPARABLE_AT_MS]
     chance = np.quantile(ps[:, lags], CHANCE_QUANTILE, axis=0)
     share = (ev[:, lags] > chance).mean(axis=0)
+    levels = np.quantile(ps.max(axis=1), WINDOW_QUANTILES)
+    never = tuple(float((ev.max(axis=1) <= level).mean()) for level in levels)
     return Separability(events=len(ev), pseudo_onsets=len(ps), separable=tuple(float(v) for v in share),
-                        chance_response=float((ps > k).any(axis=1).mean()))
+                        chance_response=float((ps > k).any(axis=1).mean()), never_above=never)
 
 
 def with_observer_gain(recordings: Sequence[Recording], robot: RobotModel, gain: float) -> list[Recording]:

@@ -7,6 +7,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from pipelines.experiments.real import SeedFigures
+from pipelines.experiments.real_labels import WINDOW_QUANTILES
 from pipelines.experiments.real_metrics import DF_GOAL, RealFigures
 from pipelines.experiments.real_run import RealResult, RecipeResult
 
@@ -160,13 +161,15 @@ def _separability(result: RealResult) -> list[str]:
         return []
     lags = result.separability[0].lags_ms
     lines = ["| observer gain k0 | 3 σ first crossing: found / events, median lead | random free-motion times with "
-             "a 3 σ 'response' | " + " | ".join(f"separable at {v:g} ms" for v in lags) + " |",
-             "|---|---|---|" + "---|" * len(lags)]
+             "a 3 σ 'response' | " + " | ".join(f"separable at {v:g} ms" for v in lags) + " | " +
+             " | ".join(f"never above chance p{q * 100:g} in −30 … 400 ms" for q in WINDOW_QUANTILES) + " |",
+             "|---|---|---|" + "---|" * (len(lags) + len(WINDOW_QUANTILES))]
     for sep in result.separability:
         lead = "–" if sep.lead_median_ms is None else f"{sep.lead_median_ms:.0f} ms"
         lines.append(f"| {sep.observer_gain:g} /s | {sep.leads_found} / {sep.events}, {lead} | "
                      f"{sep.chance_response:.0%} of {sep.pseudo_onsets} | " +
-                     " | ".join(f"{v:.0%}" for v in sep.separable) + " |")
+                     " | ".join(f"{v:.0%}" for v in sep.separable) + " | " +
+                     " | ".join(f"{v:.1%}" for v in sep.never_above) + " |")
     return lines
 
 
@@ -230,7 +233,11 @@ def render_real(result: RealResult, findings: Sequence[str] = ()) -> str:
                   "at k0 = 100 /s, friction refitted), how often it also 'finds' a response at random free-motion "
                   "times (a grid every 0.5 s, at least 1 s from every label), and the share of events whose "
                   "deviation at a lag after the switch exceeds the 90th percentile of the same deviation at "
-                  "those random times (chance: 10 %).", "", *_separability(result), ""]
+                  "those random times (chance: 10 %). The last columns take each event's largest deviation from 30 ms "
+                  "before to 400 ms after the switch and count the events that never rise above the median "
+                  "(p50) or the 90th percentile (p90) of the largest deviation in windows of the same length at "
+                  "the random times: a residual threshold that catches those events alarms in more than half, or "
+                  "more than a tenth, of such windows of free motion.", "", *_separability(result), ""]
     if findings:
         lines += ["## Findings", "", *findings, ""]
     lines += ["## Sim-to-real", "", "The real arm as a new unit of the product's recipe (twin M0609 source units, "

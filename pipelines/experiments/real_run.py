@@ -62,6 +62,8 @@ class SeparabilityFigures(BaseModel):
     lags_ms: list[float]
     separable: list[float] = Field(description="per lag: share of events above the 90th percentile of chance")
     chance_response: float = Field(description="share of pseudo-onsets with a first 3 σ 'response'")
+    never_above: list[float] = Field(description="per WINDOW_QUANTILES: share of events whose window maximum "
+                                     "stays at or below that quantile of the pseudo-onsets' maxima")
     leads_found: int
     lead_median_ms: float | None
 
@@ -152,7 +154,8 @@ def _separability(shared_dir: str | Path, train: Sequence[Recording],
         sep, leads = separability(va, residual), _leads(va, residual)
         out.append(SeparabilityFigures(observer_gain=gain, events=sep.events, pseudo_onsets=sep.pseudo_onsets,
                                        lags_ms=[float(v) for v in SEPARABLE_AT_MS], separable=list(sep.separable),
-                                       chance_response=sep.chance_response, leads_found=int(leads[0]),
+                                       chance_response=sep.chance_response, never_above=list(sep.never_above),
+                                       leads_found=int(leads[0]),
                                        lead_median_ms=leads[3] if len(leads) == 6 else None))
     return out
 

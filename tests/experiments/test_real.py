@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -140,8 +141,6 @@ def test_a_held_out_log_alone_sets_the_calibrated_threshold():
 
 
 def test_a_calibration_log_must_be_one_of_the_training_logs():
-    import pytest
-
     from pipelines.experiments.real import RECIPES
     from pipelines.experiments.real_logs import REAL_SPLIT
     from pipelines.experiments.real_run import _left_out
@@ -251,3 +250,21 @@ def test_an_event_is_separable_from_chance_only_once_its_torque_responds():
     assert share[0] < 0.4 and share[50] < 0.4 and share[100] < 0.4  # noise only: about the 10 % chance level
     assert share[150] == share[200] == share[300] == 1.0
     assert sep.chance_response > 0.3  # max over 6 joints x 43 samples of white noise crosses 3 σ often
+    assert sep.never_above == (0.0, 0.0)  # a 20 σ step stands out of every free-motion window
+
+
+def test_events_without_a_torque_response_are_counted_as_never_above_chance():
+    from pipelines.experiments.real_labels import separability
+
+    n, period = 121 * 400, 400
+    label = np.zeros(n, dtype=bool)
+    tau = np.random.default_rng(6).normal(0, 0.1, (n, 6))
+    for i, onset in enumerate(range(200, n - period, period)):
+        label[onset:onset + 60] = True
+        if i % 3:
+            tau[onset + 5:onset + 60, 4] += 2.0  # two in three events respond; the rest are silent taps
+    sep = separability([recording(label, tau_mob=tau)], _zero_friction_residual())
+    silent = 40 / 120  # a silent tap's window is free-motion noise: under the chance p50 / p90 half / 90 % of the time
+    assert sep.events == 120
+    assert sep.never_above[0] == pytest.approx(silent * 0.5, abs=0.08)
+    assert sep.never_above[1] == pytest.approx(silent * 0.9, abs=0.08)
