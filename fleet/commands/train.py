@@ -74,8 +74,33 @@ def train_cmd(
         line += (f" ({summary['epochs_run']} epochs, {summary['train_windows']} training windows, "
                  f"best {summary['monitor']} {summary['best_score']:.4g})")
     Console().print(line, highlight=False, soft_wrap=True)
+    _report_mob_training(out)
     if export or publish:
         _export_and_publish(model, files, out, publish, alias=alias, actor=actor, home=home, threshold=threshold)
+
+
+#: Below this share of training collisions detected, `fleet train --detector mob` warns that the fit is no use.
+MOB_USEFUL_RECALL = 0.5
+
+
+def _report_mob_training(out: Path) -> None:
+    """For a MOB fit: print what its thresholds detect on the training recordings; warn when it is little."""
+    import json
+
+    from pipelines.train import TRAIN_CONFIG_FILE
+
+    seen = json.loads((out / TRAIN_CONFIG_FILE).read_text(encoding="utf-8")).get("training_detection")
+    if not seen or not seen["events"]:
+        return
+    rate = seen["fpn_per_hour"]
+    console = Console()
+    console.print(f"on its training recordings the fitted thresholds detect {seen['detected']} of {seen['events']} "
+                  f"collisions at {'–' if rate is None else f'{rate:.0f}'} FPn/h", highlight=False, soft_wrap=True)
+    if seen["detected"] < MOB_USEFUL_RECALL * seen["events"]:
+        console.print("[yellow]warning:[/] the MOB detector misses most of the collisions it was fitted on: its "
+                      "dynamics model leaves too large a residual on this robot for thresholds that keep the false-"
+                      "alarm budget. Use a learned detector (--detector mnn), or a better identified model "
+                      "(payload, friction).", highlight=False, soft_wrap=True)
 
 
 def _export_and_publish(model: object, files: list[Path], out: Path, name: str | None, *, alias: str | None,

@@ -159,20 +159,24 @@ def train_detector(detector: str = "mnn", input_version: str = "ver4",
     Neural types ('mnn', 'fc', 'cnn1d') train with Lightning; `hparams` are architecture options
     (concat_layers, hidden, …) and TrainConfig fields (preset, batch_size, lr, …). Other types
     ('mob') are fitted by their own `fit`; for 'mob' the hparams are MOBConfig fields and the input
-    version does not apply. Returns the trained detector, saved in `out_dir` when given.
+    version does not apply, and the saved config also says what the fitted thresholds detect on
+    the training recordings (`training_detection`). Returns the trained detector, saved in
+    `out_dir` when given.
     """
     recs = _as_recordings(recordings)
     model, options = _build(detector, input_version, seed, hparams)
+    fitted: dict[str, Any] = {}
     if isinstance(model, NeuralDetector):
         fit_neural(model, recs, out_dir=out_dir, max_epochs=max_epochs, **options)
     elif isinstance(model, MOBFrictionDetector):
-        fit_mob(model, recs)
+        training = fit_mob(model, recs)["training"]
+        fitted = {} if training is None else {"training_detection": training}
     else:
         raise TrainConfigError(f"no training procedure for detector type {detector!r}")
     if out_dir is not None:
         out = Path(out_dir)
         model.save(out)
-        write_json_atomic(out / TRAIN_CONFIG_FILE, _resolved(model, detector, input_version, recs))
+        write_json_atomic(out / TRAIN_CONFIG_FILE, {**_resolved(model, detector, input_version, recs), **fitted})
     return model
 
 

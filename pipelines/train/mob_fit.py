@@ -31,7 +31,28 @@ def fit_mob(detector: MOBFrictionDetector, recordings: Sequence[Recording], **op
         detector.set_k(k)
     state = detector.state
     assert state is not None
-    return {**summary, "state": state.to_json(), "k_search": table}
+    return {**summary, "state": state.to_json(), "k_search": table,
+            "training": training_detection(detector, recordings)}
+
+
+def training_detection(detector: MOBFrictionDetector, recordings: Sequence[Recording]) -> dict[str, Any] | None:
+    """Return what the fitted thresholds detect on the recordings they were fitted on (events, detected, FPn/h).
+
+    Judged as `choose_k` judges a k (the config's onset tolerance and grace), so a policy that keeps
+    its false-alarm budget by detecting almost nothing shows it at once. None for recordings of
+    several rates (one timeline needs one rate).
+    """
+    rates = {r.header.rate_hz for r in recordings}
+    if len(rates) != 1:
+        return None
+    dt_s = 1.0 / rates.pop()
+    cfg = detector.cfg
+    parts = [(probability_from_ratio(detector.settled_ratio(r), r.segment_start), r.collision, r.header.tool_mass_kg,
+              r.segment_start) for r in recordings]
+    report = evaluate_many(parts, threshold=P_AT_THRESHOLD, cf_ms=dt_s * 1e3, grace_ms=cfg.grace_ms,
+                           onset_tolerance_ms=cfg.onset_tolerance_ms, dt_s=dt_s)
+    return {"events": report.events, "detected": report.detected, "fpn_per_hour": report.fpn_per_hour,
+            "free_motion_hours": report.free_motion_hours}
 
 
 def choose_k(detector: MOBFrictionDetector, recordings: Sequence[Recording]) -> tuple[float, list[dict[str, Any]]]:

@@ -62,3 +62,18 @@ def test_fleet_train_mob_takes_a_policy_and_refuses_an_unknown_one(tmp_path):
     result = runner.invoke(app, ["train", "--detector", "mob", "--mob-policy", "magic", "--data", str(path),
                                  "--out", str(tmp_path / "mob2")])
     assert result.exit_code == 2 and "unknown policy 'magic'" in result.output
+
+
+def test_fleet_train_mob_says_what_its_thresholds_detect_and_warns_when_it_is_little(tmp_path):
+    clear = write_recording(synthetic_recording(seconds=20.0, bump_nm=6.0), tmp_path / "clear.parquet")
+    result = runner.invoke(app, ["train", "--detector", "mob", "--data", str(clear), "--out", str(tmp_path / "a")])
+    assert result.exit_code == 0, result.output
+    seen = json.loads((tmp_path / "a" / "train_config.json").read_text())["training_detection"]
+    assert seen["events"] >= 10 and seen["detected"] >= seen["events"] / 2  # 12 bumps, two may overlap
+    assert f"detect {seen['detected']} of {seen['events']} collisions" in result.output
+    assert "warning" not in result.output
+    faint = write_recording(synthetic_recording(seconds=20.0, bump_nm=0.05), tmp_path / "faint.parquet")
+    result = runner.invoke(app, ["train", "--detector", "mob", "--data", str(faint), "--out", str(tmp_path / "b")])
+    assert result.exit_code == 0, result.output  # a fit that works as specified, but is no use: said, not refused
+    seen = json.loads((tmp_path / "b" / "train_config.json").read_text())["training_detection"]
+    assert seen["detected"] < seen["events"] / 2 and "warning: the MOB detector misses most" in result.output
