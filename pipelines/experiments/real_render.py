@@ -10,6 +10,8 @@ from pipelines.experiments.real import SeedFigures
 from pipelines.experiments.real_labels import WINDOW_QUANTILES
 from pipelines.experiments.real_metrics import DF_GOAL, RealFigures
 from pipelines.experiments.real_run import RealResult, RecipeResult
+from pipelines.experiments.sim_to_real_render import recipe_summary
+from pipelines.experiments.sim_to_real_results import SimToRealResult
 
 __all__ = ["render_real", "ABLATION", "MAIN_ROWS"]
 
@@ -203,8 +205,23 @@ def _data(result: RealResult) -> list[str]:
     return lines
 
 
-def render_real(result: RealResult, findings: Sequence[str] = ()) -> str:
-    """Return docs/real.md: header, detector table, ablation, findings, sim-to-real link, data hashes."""
+def _transfer(transfer: SimToRealResult | None) -> list[str]:
+    lines = ["The real arm as a new unit of the product's recipe (twin M0609 source units, fine-tuned with the real "
+             "arm's free motion): see [real_transfer.md](real_transfer.md)."]
+    if transfer is None:
+        return lines
+    p = transfer.provenance
+    return [lines[0][:-1] + ", which holds the per-seed figures, DD p95 and how the twin compares.", "",
+            f"Its rows, copied from `real_transfer.json` as `{p.command}` wrote them at commit `{p.commit}`, "
+            f"{p.generated_utc} (same validation logs, threshold 0.99, onset tolerance 200 ms; medians over seeds):",
+            "", *recipe_summary(transfer.rows)]
+
+
+def render_real(result: RealResult, findings: Sequence[str] = (), transfer: SimToRealResult | None = None) -> str:
+    """Return docs/real.md: header, detector table, ablation, findings, sim-to-real rows, data hashes.
+
+    `transfer` is the sim-to-real result (docs/real_transfer.json); without it the page only links to it.
+    """
     lines = _header(result)
     lines += ["## Detectors on the validation logs", "", *_main_table(result), ""]
     events = result.recipes[0].figures()[0].matched.events if result.recipes else 0
@@ -240,7 +257,6 @@ def render_real(result: RealResult, findings: Sequence[str] = ()) -> str:
                   "more than a tenth, of such windows of free motion.", "", *_separability(result), ""]
     if findings:
         lines += ["## Findings", "", *findings, ""]
-    lines += ["## Sim-to-real", "", "The real arm as a new unit of the product's recipe (twin M0609 source units, "
-              "fine-tuned with the real arm's free motion): see [real_transfer.md](real_transfer.md).", ""]
+    lines += ["## Sim-to-real", "", *_transfer(transfer), ""]
     lines += [*_data(result), ""]
     return "\n".join(lines)

@@ -21,7 +21,7 @@ from pipelines.experiments.sim_to_real_results import (
     SimToRealResult,
 )
 
-__all__ = ["GOAL_DF", "GOAL_DD_MS", "meets_goal", "render_sim_to_real"]
+__all__ = ["GOAL_DF", "GOAL_DD_MS", "meets_goal", "recipe_summary", "render_sim_to_real"]
 
 GOAL_DF = 0.025
 GOAL_DD_MS = 50.0
@@ -71,7 +71,8 @@ def _rows_table(rows: Sequence[Row]) -> list[str]:
     return out
 
 
-def _summary(rows: Sequence[Row]) -> list[str]:
+def recipe_summary(rows: Sequence[Row]) -> list[str]:
+    """Return the per-recipe table (medians over seeds) of sim-to-real rows, as Markdown lines."""
     out = ["| recipe | seeds | median missed | median DD ms | median FPn/h | median FPn/h CF | median ROC-AUC "
            f"| median missed at ≤ {BUDGET_PER_HOUR:g}/h | median DD there | meets the goal |",
            "|---|---|---|---|---|---|---|---|---|---|"]
@@ -166,7 +167,7 @@ def render_sim_to_real(result: SimToRealResult, notes: str = "") -> str:
              f"real train split: the collision-free stretches of tool5kg_log1–6 (clear of every labelled run by "
              f"{u['before_s']:g} s before and {u['after_s']:g} s after, each ≥ {u['min_s']:g} s) and the whole "
              "joint_free_log3.", "", "## Per recipe (median over seeds)", ""]
-    lines += _summary(result.rows)
+    lines += recipe_summary(result.rows)
     lines += ["", f"Goal for a shipped recipe on the real arm: at ≤ {BUDGET_PER_HOUR:g} FPn/h, "
               f"DF ≤ {GOAL_DF * 100:g} % and median DD ≤ {GOAL_DD_MS:g} ms.", "", "## Per seed", ""]
     lines += _rows_table(result.rows)

@@ -53,3 +53,20 @@ def test_all_tables_at_a_tiny_scale(tmp_path: Path) -> None:
     again = runner.invoke(app, ["experiment", "existing", "--scale", "0.003", "--seeds", "1", "--max-epochs",
                                 "1", "--out", str(out), "--work", str(tmp_path / "work")])
     assert again.exit_code == 0 and "0 to train" in again.output  # every model came from the cache
+
+
+@pytest.mark.parametrize(("content", "message"), [
+    (None, "no such file"),
+    ("{\"schema_version\": 99}", "not a sim-to-real result this build reads"),
+    ("not json", "not a sim-to-real result this build reads"),
+])
+def test_a_bad_sim_to_real_file_for_the_real_page_is_refused_before_any_training(
+        tmp_path: Path, content: str | None, message: str) -> None:
+    transfer = tmp_path / "transfer.json"
+    if content is not None:
+        transfer.write_text(content)
+    result = runner.invoke(app, ["experiment", "real", "--out", str(tmp_path / "real.md"), "--work",
+                                 str(tmp_path / "work"), "--shared", str(tmp_path / "nowhere"),
+                                 "--transfer", str(transfer)])
+    assert result.exit_code == 2 and message in " ".join(result.output.split())
+    assert not (tmp_path / "work").exists() and not (tmp_path / "real.md").exists()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -19,6 +20,7 @@ REPO = Path(__file__).resolve().parents[2]
 @pytest.fixture(scope="module")
 def real_page(shared_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[str, RealResult]:
     out = tmp_path_factory.mktemp("real") / "real.md"
+    shutil.copy(REPO / "docs" / "real_transfer.json", out.parent / "real_transfer.json")  # its rows are copied
     env = {**os.environ, "PYTHONPATH": str(REPO), "FLEET_SHARED": str(shared_dir), "OMP_NUM_THREADS": "1"}
     done = subprocess.run([sys.executable, "-m", "fleet.cli", "experiment", "real", "--recipes",
                            "mob-budget,mob-paper", "--seeds", "1", "--out", str(out), "--work",
@@ -34,6 +36,9 @@ def test_the_page_states_command_tolerance_hashes_and_a_row_per_detector(real_pa
     assert all(d["sha256"] in page for d in result.data) and len(result.data) == 10
     assert page.count("| **MOB + friction") == 8  # two detectors, four operating points each
     assert "[real_transfer.md](real_transfer.md)" in page
+    transfer = json.loads((REPO / "docs" / "real_transfer.json").read_text())
+    assert f"at commit `{transfer['provenance']['commit']}`" in page  # the sim-to-real rows, with their origin
+    assert all(f"| {row['label']} |" in page for row in transfer["rows"])
 
 
 def test_the_default_mob_policy_keeps_its_false_alarm_budget_on_the_real_validation_logs(real_page):
