@@ -92,10 +92,9 @@ def _report_mob_training(out: Path) -> None:
     seen = json.loads((out / TRAIN_CONFIG_FILE).read_text(encoding="utf-8")).get("training_detection")
     if not seen or not seen["events"]:
         return
-    rate = seen["fpn_per_hour"]
     console = Console()
     console.print(f"on its training recordings the fitted thresholds detect {seen['detected']} of {seen['events']} "
-                  f"collisions at {'–' if rate is None else f'{rate:.0f}'} FPn/h", highlight=False, soft_wrap=True)
+                  f"collisions at {seen['fpn_per_hour']:.0f} FPn/h", highlight=False, soft_wrap=True)
     if seen["detected"] < MOB_USEFUL_RECALL * seen["events"]:
         console.print("[yellow]warning:[/] the MOB detector misses most of the collisions it was fitted on: its "
                       "dynamics model leaves too large a residual on this robot for thresholds that keep the false-"
