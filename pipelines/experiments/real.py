@@ -176,6 +176,10 @@ def recipe_scores(recipe: Recipe, seed: int, train: Sequence[Recording], validat
     `left_out`: indices of training logs not fitted on (still scored: the recipe calibrates on them)."""
     from pipelines.train import train_detector
 
+    gain = recipe.observer_gain
+    if gain is not None and any(abs(g - gain) > 1e-9 for r in (*train, *validation) for g in r.header.observer_gain):
+        raise ValueError(f"recipe {recipe.name!r} scores τ_MOB at k0 = {gain:g} /s; recompute the recordings "
+                         "with pipelines.experiments.real_labels.with_observer_gain first")
     folder = Path(work_dir) / f"{recipe.name}-s{seed}-{_key(recipe, seed, data_sha256)}"
     cached = [_load_scores(folder / f"{split}.npz", len(recs))
               for split, recs in (("train", train), ("validation", validation))]

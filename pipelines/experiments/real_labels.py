@@ -91,11 +91,11 @@ def response_onsets(recording: Recording, residual: MOBFrictionDetector,
 
 def pseudo_onsets(recording: Recording) -> np.ndarray:
     """Free-motion sample indices, every PSEUDO_STEP samples, at least PSEUDO_CLEAR_S from every label."""
-    label = np.asarray(recording.collision, dtype=bool)
-    clear = int(round(PSEUDO_CLEAR_S * recording.header.rate_hz))
-    near = np.convolve(label.astype(np.float64), np.ones(2 * clear + 1), mode="same") > 0.5
-    grid = np.arange(_BASE[0], label.size - MAX_LEAD_SAMPLES, PSEUDO_STEP)
-    return grid[~near[grid]]
+    from pipelines.experiments.sim_to_real_data import free_motion_mask
+
+    free = free_motion_mask(recording.collision, recording.header.rate_hz, PSEUDO_CLEAR_S, PSEUDO_CLEAR_S)
+    grid = np.arange(_BASE[0], len(recording) - MAX_LEAD_SAMPLES, PSEUDO_STEP)
+    return grid[free[grid]]
 
 
 @dataclasses.dataclass(frozen=True)

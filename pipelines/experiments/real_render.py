@@ -206,12 +206,12 @@ def _data(result: RealResult) -> list[str]:
 
 
 def _transfer(transfer: SimToRealResult | None) -> list[str]:
-    lines = ["The real arm as a new unit of the product's recipe (twin M0609 source units, fine-tuned with the real "
-             "arm's free motion): see [real_transfer.md](real_transfer.md)."]
+    link = ("The real arm as a new unit of the product's recipe (twin M0609 source units, fine-tuned with the real "
+            "arm's free motion): see [real_transfer.md](real_transfer.md)")
     if transfer is None:
-        return lines
+        return [link + "."]
     p = transfer.provenance
-    return [lines[0][:-1] + ", which holds the per-seed figures, DD p95 and how the twin compares.", "",
+    return [link + ", which holds the per-seed figures, DD p95 and how the twin compares.", "",
             f"Its rows, copied from `real_transfer.json` as `{p.command}` wrote them at commit `{p.commit}`, "
             f"{p.generated_utc} (same validation logs, threshold 0.99, onset tolerance 200 ms; medians over seeds):",
             "", *recipe_summary(transfer.rows)]

@@ -19,10 +19,18 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from pipelines.data.recording import Recording
 from pipelines.experiments.real import FP_BUDGET_PER_H, RECIPES, SeedFigures, recipe_scores, seed_figures
-from pipelines.experiments.real_labels import align_labels, fit_residual, label_leads, separability, with_observer_gain
+from pipelines.experiments.real_labels import (
+    SEPARABLE_AT_MS,
+    align_labels,
+    fit_residual,
+    label_leads,
+    separability,
+    with_observer_gain,
+)
 from pipelines.experiments.real_logs import RealLogsMissing, import_split, nominal_robot, real_logs
 from pipelines.experiments.real_metrics import CF_MS, GRACE_MS, ONSET_TOLERANCE_MS
 from pipelines.experiments.runner import git_commit
+from pipelines.models.mob import MOBFrictionDetector
 
 __all__ = ["REAL_SCHEMA_VERSION", "RealResult", "RecipeResult", "run_real"]
 
@@ -133,30 +141,49 @@ def _ensembles(name: str, per_seed: dict[int, tuple[list[np.ndarray], list[np.nd
                         members=members, seeds=rows)
 
 
-def _at_gain(gain: float | None, shared_dir: str | Path, train: Sequence[Recording],
-             validation: Sequence[Recording]) -> tuple[Sequence[Recording], Sequence[Recording]]:
-    """The splits with τ_MOB at observer gain `gain` (unchanged when None or already at it)."""
-    if gain is None or all(abs(g - gain) < 1e-9 for g in validation[0].header.observer_gain):
-        return train, validation
-    robot = nominal_robot(shared_dir, "validation")
-    return with_observer_gain(train, robot, gain), with_observer_gain(validation, robot, gain)
+class _Gains:
+    """The splits and the fitted residual at each observer gain asked for, each made once.
+
+    Gain None, or the import map's own, is the imported splits; another gain recomputes τ_MOB on
+    both splits (`with_observer_gain`) and refits the friction residual on the training split.
+    """
+
+    def __init__(self, shared_dir: str | Path, train: Sequence[Recording], validation: Sequence[Recording]) -> None:
+        self._shared, self._imported = shared_dir, validation[0].header.observer_gain
+        self._splits: dict[float | None, tuple[Sequence[Recording], Sequence[Recording]]] = {None: (train, validation)}
+        self._residuals: dict[float | None, MOBFrictionDetector] = {}
+
+    def _key(self, gain: float | None) -> float | None:
+        return None if gain is None or all(abs(g - gain) < 1e-9 for g in self._imported) else gain
+
+    def splits(self, gain: float | None) -> tuple[Sequence[Recording], Sequence[Recording]]:
+        """(train, validation) with τ_MOB at `gain`."""
+        key = self._key(gain)
+        if key not in self._splits:
+            assert key is not None  # the imported splits are stored under None
+            robot = nominal_robot(self._shared, "validation")
+            train, validation = self._splits[None]
+            self._splits[key] = (with_observer_gain(train, robot, key), with_observer_gain(validation, robot, key))
+        return self._splits[key]
+
+    def residual(self, gain: float | None) -> MOBFrictionDetector:
+        """The friction-compensated residual fitted on the training split at `gain`."""
+        key = self._key(gain)
+        if key not in self._residuals:
+            self._residuals[key] = fit_residual(self.splits(key)[0])
+        return self._residuals[key]
 
 
-def _separability(shared_dir: str | Path, train: Sequence[Recording],
-                  validation: Sequence[Recording]) -> list[SeparabilityFigures]:
+def _separability(gains: _Gains) -> list[SeparabilityFigures]:
     """The label lead and the events' separability on validation, at each of SEPARABILITY_GAINS."""
-    from pipelines.experiments.real_labels import SEPARABLE_AT_MS
-
     out = []
     for gain in SEPARABILITY_GAINS:
-        tr, va = _at_gain(gain, shared_dir, train, validation)
-        residual = fit_residual(tr)
-        sep, leads = separability(va, residual), _leads(va, residual)
-        out.append(SeparabilityFigures(observer_gain=gain, events=sep.events, pseudo_onsets=sep.pseudo_onsets,
-                                       lags_ms=[float(v) for v in SEPARABLE_AT_MS], separable=list(sep.separable),
-                                       chance_response=sep.chance_response, never_above=list(sep.never_above),
-                                       leads_found=int(leads[0]),
-                                       lead_median_ms=leads[3] if len(leads) == 6 else None))
+        validation, residual = gains.splits(gain)[1], gains.residual(gain)
+        sep, leads = separability(validation, residual), _leads(validation, residual)
+        out.append(SeparabilityFigures(observer_gain=gain, lags_ms=[float(v) for v in SEPARABLE_AT_MS],
+                                       **{k: list(v) if isinstance(v, tuple) else v
+                                          for k, v in dataclasses.asdict(sep).items()},
+                                       leads_found=int(leads[0]), lead_median_ms=leads[3] if len(leads) == 6 else None))
     return out
 
 
@@ -184,7 +211,8 @@ def run_real(shared_dir: str | Path, work_dir: str | Path, recipes: Sequence[str
     logs = [log_ for split in ("train", "validation") for log_ in real_logs(shared_dir, split)]
     train_names = [x.path.name for x in logs if x.split == "train"]
     hashes = [x.sha256 for x in logs]
-    residual = fit_residual(train)
+    gains = _Gains(shared_dir, train, validation)
+    residual = gains.residual(None)
     aligned = [align_labels(r, residual) for r in validation]
     leads = {"train": _leads(train, residual), "validation": _leads(validation, residual),
              **_sample_leads(shared_dir, work)}
@@ -195,7 +223,7 @@ def run_real(shared_dir: str | Path, work_dir: str | Path, recipes: Sequence[str
             recipe = dataclasses.replace(recipe, options={**recipe.options, "max_epochs": max_epochs})
         own = OWN_THRESHOLD["mob" if recipe.detector == "mob" else "mnn"]
         left_out = _left_out(recipe.calibration_log, train_names)
-        tr, va = _at_gain(recipe.observer_gain, shared_dir, train, validation)
+        tr, va = gains.splits(recipe.observer_gain)
         per_seed = {s: recipe_scores(recipe, s, tr, va, work / "models", hashes, threads, log, left_out)
                     for s in (seeds if recipe.learned else seeds[:1])}
         rows = [seed_figures(s, *per_seed[s], tr, va, own, aligned,
@@ -210,5 +238,5 @@ def run_real(shared_dir: str | Path, work_dir: str | Path, recipes: Sequence[str
     return RealResult(command=command, commit=git_commit(),
                       generated_utc=_dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
                       data=[{"split": x.split, "file": x.path.name, "sha256": x.sha256} for x in logs],
-                      seeds=list(seeds), label_lead_ms=leads, separability=_separability(shared_dir, train, validation),
+                      seeds=list(seeds), label_lead_ms=leads, separability=_separability(gains),
                       recipes=results)

@@ -268,3 +268,13 @@ def test_events_without_a_torque_response_are_counted_as_never_above_chance():
     assert sep.events == 120
     assert sep.never_above[0] == pytest.approx(silent * 0.5, abs=0.08)
     assert sep.never_above[1] == pytest.approx(silent * 0.9, abs=0.08)
+
+
+def test_a_fast_observer_recipe_refuses_recordings_at_another_gain(tmp_path):
+    from pipelines.experiments.real import RECIPES, recipe_scores
+
+    label = np.zeros(600, dtype=bool)
+    rec = recording(label)  # τ_MOB at the import's 20 /s
+    with pytest.raises(ValueError, match="k0 = 100 /s; recompute"):
+        recipe_scores(RECIPES["fast-observer"], 1, [rec], [rec], tmp_path, ["x"])
+    assert not any(tmp_path.iterdir())  # refused before anything is trained or written
